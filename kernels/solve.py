@@ -1,0 +1,372 @@
+"""Batched per-frame solvers of Eq. 1, one thread per person, every iteration inside one launch.
+
+Maximising E_FIT is minimising the Welsch loss Σ w·(1 − exp(−r²/σ²)), so both solvers minimise
+F = Σ_k w_k(1 − exp(−r_k²/σ²)) + w_L·E_L + w_A·E_A  (= Σ_k w_k − E)
+with the IRLS weights ω_k = w_k/σ²·exp(−r_k²/σ²) turning the fit term into weighted least squares:
+
+* ``solve_lm``: Gauss–Newton / Levenberg–Marquardt on the normal equations (H + λ·diag H) δ = −g, Cholesky per
+  person, steps accepted only when F falls (otherwise λ grows and the stored system is re-solved).
+* ``solve_gradient_ascent``: the paper's gradient ascent on E, with a Jacobi (diagonal) preconditioner so that
+  metres and radians share one step size.
+
+σ is annealed from ``data.sigma_start`` to ``data.sigma`` over the first half of the iterations (graduated
+non-convexity): a wide Gaussian first pulls limbs that start far from their keypoints.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from .energy import limit_violation
+from .fk import fk_person
+from .jacobian import point_dof_derivative
+from .math import project_jacobian_u, project_jacobian_v, project_point
+from .projection import keypoint_world
+from .types import Data, Model, SolveParams
+
+DAMPING_ABS = wp.constant(1.0e-4)
+"""Absolute diagonal damping: keeps unobserved DOFs (no keypoint below them) still and the factorisation defined."""
+
+
+@wp.func
+def annealed_sigma(it: int, iterations: int, sigma_start: float, sigma_end: float) -> float:
+    half = wp.max(iterations / 2, 1)
+    a = wp.min(float(it) / float(half), 1.0)
+    return sigma_start * wp.pow(sigma_end / sigma_start, a)
+
+
+@wp.func
+def person_cost(
+    p: int,
+    sigma_p: float,
+    w_limit: float,
+    # Model:
+    dof_lower: wp.array[float],
+    dof_upper: wp.array[float],
+    dof_smooth: wp.array[float],
+    kp_joint: wp.array[int],
+    # Data in:
+    kp_offset: wp.array2d[wp.vec3],
+    camera: wp.array[wp.vec4],
+    obs_px: wp.array2d[wp.vec2],
+    obs_w: wp.array2d[float],
+    smooth_w: wp.array[float],
+    dof: wp.array2d[float],
+    dof_pred: wp.array2d[float],
+    joint_pos: wp.array2d[wp.vec3],
+    joint_rot: wp.array2d[wp.quat],
+) -> float:
+    """F = Σ w(1 − exp(−r²/σ²)) + w_L·E_L + w_A·E_A of person p at the FK already in joint_pos/joint_rot."""
+    f = 0.0
+    s2 = sigma_p * sigma_p
+    cam = camera[p]
+    for k in range(kp_joint.shape[0]):
+        w = obs_w[p, k]
+        if w > 0.0:
+            x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
+            r = project_point(x, cam) - obs_px[p, k]
+            f += w * (1.0 - wp.exp(-wp.dot(r, r) / s2))
+    sw = smooth_w[p]
+    for d in range(dof.shape[1]):
+        v = limit_violation(dof[p, d], dof_lower[d], dof_upper[d])
+        delta = dof[p, d] - dof_pred[p, d]
+        f += w_limit * v * v + sw * dof_smooth[d] * delta * delta
+    return f
+
+
+@wp.func
+def build_normal_equations(
+    p: int,
+    sigma_p: float,
+    w_limit: float,
+    # Model:
+    joint_parent: wp.array[int],
+    joint_dof_start: wp.array[int],
+    joint_dof_count: wp.array[int],
+    dof_kind: wp.array[int],
+    dof_lower: wp.array[float],
+    dof_upper: wp.array[float],
+    dof_smooth: wp.array[float],
+    kp_joint: wp.array[int],
+    # Data in:
+    kp_offset: wp.array2d[wp.vec3],
+    camera: wp.array[wp.vec4],
+    obs_px: wp.array2d[wp.vec2],
+    obs_w: wp.array2d[float],
+    smooth_w: wp.array[float],
+    dof: wp.array2d[float],
+    dof_pred: wp.array2d[float],
+    joint_pos: wp.array2d[wp.vec3],
+    joint_rot: wp.array2d[wp.quat],
+    dof_axis_w: wp.array2d[wp.vec3],
+    dof_pivot_w: wp.array2d[wp.vec3],
+    # Data out (lower triangle of H, and g = ½∇F):
+    hess: wp.array3d[float],
+    grad: wp.array2d[float],
+    jac_idx: wp.array2d[int],
+    jac_row: wp.array2d[wp.vec2],
+):
+    D = dof.shape[1]
+    for a in range(D):
+        grad[p, a] = 0.0
+        for b in range(a + 1):
+            hess[p, a, b] = 0.0
+    s2 = sigma_p * sigma_p
+    cam = camera[p]
+    for k in range(kp_joint.shape[0]):
+        w = obs_w[p, k]
+        if w > 0.0:
+            x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
+            r = project_point(x, cam) - obs_px[p, k]
+            omega = w / s2 * wp.exp(-wp.dot(r, r) / s2)
+            ju = project_jacobian_u(x, cam)
+            jv = project_jacobian_v(x, cam)
+            # Only the DOFs on the keypoint's chain to the root have non-zero columns: gather them, then the
+            # rank-2 update touches n² entries instead of D².
+            n = 0
+            j = kp_joint[k]
+            while j >= 0:
+                start = joint_dof_start[j]
+                for i in range(joint_dof_count[j]):
+                    d = start + i
+                    dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
+                    jac_idx[p, n] = d
+                    jac_row[p, n] = wp.vec2(wp.dot(ju, dx), wp.dot(jv, dx))
+                    n += 1
+                j = joint_parent[j]
+            for a in range(n):
+                da = jac_idx[p, a]
+                ra = jac_row[p, a]
+                grad[p, da] = grad[p, da] + omega * wp.dot(ra, r)
+                for b in range(n):
+                    db = jac_idx[p, b]
+                    if db <= da:
+                        hess[p, da, db] = hess[p, da, db] + omega * wp.dot(ra, jac_row[p, b])
+    sw = smooth_w[p]
+    for d in range(D):
+        theta = dof[p, d]
+        v = limit_violation(theta, dof_lower[d], dof_upper[d])
+        h = sw * dof_smooth[d]
+        g = h * (theta - dof_pred[p, d]) + w_limit * v
+        if v != 0.0:
+            h += w_limit
+        hess[p, d, d] = hess[p, d, d] + h
+        grad[p, d] = grad[p, d] + g
+
+
+@wp.func
+def solve_damped(
+    p: int,
+    lam: float,
+    hess: wp.array3d[float],
+    grad: wp.array2d[float],
+    chol: wp.array3d[float],
+    step: wp.array2d[float],
+):
+    """step = −(H + λ·diag H + ε·I)⁻¹ g by a Cholesky factorisation of person p's system (lower triangle of H)."""
+    D = grad.shape[1]
+    for i in range(D):
+        for j in range(i + 1):
+            s = hess[p, i, j]
+            if i == j:
+                s = s * (1.0 + lam) + DAMPING_ABS
+            for k in range(j):
+                s -= chol[p, i, k] * chol[p, j, k]
+            if i == j:
+                chol[p, i, i] = wp.sqrt(wp.max(s, 1.0e-12))
+            else:
+                chol[p, i, j] = s / chol[p, j, j]
+    for i in range(D):
+        s = -grad[p, i]
+        for k in range(i):
+            s -= chol[p, i, k] * step[p, k]
+        step[p, i] = s / chol[p, i, i]
+    for ii in range(D):
+        i = D - 1 - ii
+        s = step[p, i]
+        for k in range(i + 1, D):
+            s -= chol[p, k, i] * step[p, k]
+        step[p, i] = s / chol[p, i, i]
+
+
+@wp.func
+def finish_person(
+    p: int,
+    f: float,
+    kp_joint: wp.array[int],
+    kp_offset: wp.array2d[wp.vec3],
+    camera: wp.array[wp.vec4],
+    obs_w: wp.array2d[float],
+    joint_pos: wp.array2d[wp.vec3],
+    joint_rot: wp.array2d[wp.quat],
+    kp_px_out: wp.array2d[wp.vec2],
+    energy_out: wp.array[float],
+):
+    """Reprojected keypoints and E = Σw − F at the final pose (FK already evaluated there)."""
+    wsum = 0.0
+    for k in range(kp_joint.shape[0]):
+        x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
+        kp_px_out[p, k] = project_point(x, camera[p])
+        wsum += wp.max(obs_w[p, k], 0.0)
+    energy_out[p] = wsum - f
+
+
+@wp.kernel
+def _solve(
+    use_lm: int,
+    iterations: int,
+    w_limit: float,
+    lm_lambda: float,
+    ga_step: float,
+    # Model:
+    joint_parent: wp.array[int],
+    joint_dof_start: wp.array[int],
+    joint_dof_count: wp.array[int],
+    dof_kind: wp.array[int],
+    dof_axis: wp.array[wp.vec3],
+    dof_lower: wp.array[float],
+    dof_upper: wp.array[float],
+    dof_smooth: wp.array[float],
+    kp_joint: wp.array[int],
+    # Data in:
+    active: wp.array[int],
+    bone_offset: wp.array2d[wp.vec3],
+    kp_offset: wp.array2d[wp.vec3],
+    root_base: wp.array[wp.quat],
+    camera: wp.array[wp.vec4],
+    obs_px: wp.array2d[wp.vec2],
+    obs_w: wp.array2d[float],
+    sigma: wp.array[float],
+    sigma_start: wp.array[float],
+    smooth_w: wp.array[float],
+    dof_pred: wp.array2d[float],
+    # Data in/out:
+    dof: wp.array2d[float],
+    # Scratch:
+    dof_axis_w: wp.array2d[wp.vec3],
+    dof_pivot_w: wp.array2d[wp.vec3],
+    hess: wp.array3d[float],
+    chol: wp.array3d[float],
+    grad: wp.array2d[float],
+    best: wp.array2d[float],
+    step: wp.array2d[float],
+    jac_idx: wp.array2d[int],
+    jac_row: wp.array2d[wp.vec2],
+    # Data out:
+    joint_pos_out: wp.array2d[wp.vec3],
+    joint_rot_out: wp.array2d[wp.quat],
+    kp_px_out: wp.array2d[wp.vec2],
+    energy_out: wp.array[float],
+):
+    p = wp.tid()
+    if active[p] == 0:
+        return
+    D = dof.shape[1]
+    lam = lm_lambda
+    f_best = 1.0e30
+    sigma_prev = -1.0
+    for it in range(iterations + 1):
+        s = annealed_sigma(it, iterations, sigma_start[p], sigma[p])
+        fk_person(
+            p, joint_parent, joint_dof_start, joint_dof_count, dof_axis, bone_offset, root_base, dof,
+            joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w,
+        )  # fmt: skip
+        f = person_cost(
+            p, s, w_limit, dof_lower, dof_upper, dof_smooth, kp_joint, kp_offset, camera, obs_px, obs_w, smooth_w,
+            dof, dof_pred, joint_pos_out, joint_rot_out,
+        )  # fmt: skip
+        # While σ is still being annealed costs at different σ do not compare: take the step.
+        accept = f < f_best or s != sigma_prev or use_lm == 0
+        sigma_prev = s
+        if accept:
+            f_best = f
+            for d in range(D):
+                best[p, d] = dof[p, d]
+            lam = wp.max(lam * 0.3, 1.0e-5)
+        else:
+            lam = lam * 5.0
+        if it == iterations:
+            break
+        if accept:
+            build_normal_equations(
+                p, s, w_limit, joint_parent, joint_dof_start, joint_dof_count, dof_kind, dof_lower, dof_upper,
+                dof_smooth, kp_joint, kp_offset, camera, obs_px, obs_w, smooth_w, dof, dof_pred, joint_pos_out,
+                joint_rot_out, dof_axis_w, dof_pivot_w, hess, grad, jac_idx, jac_row,
+            )  # fmt: skip
+        if use_lm != 0:
+            solve_damped(p, lam, hess, grad, chol, step)
+            for d in range(D):
+                dof[p, d] = best[p, d] + step[p, d]
+        else:
+            for d in range(D):
+                dof[p, d] = best[p, d] - ga_step * grad[p, d] / (hess[p, d, d] + DAMPING_ABS)
+    # Leave the best pose, with its FK, reprojection and energy.
+    for d in range(D):
+        dof[p, d] = best[p, d]
+    fk_person(
+        p, joint_parent, joint_dof_start, joint_dof_count, dof_axis, bone_offset, root_base, dof,
+        joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w,
+    )  # fmt: skip
+    finish_person(p, f_best, kp_joint, kp_offset, camera, obs_w, joint_pos_out, joint_rot_out, kp_px_out, energy_out)
+
+
+def _launch_solve(model: Model, data: Data, params: SolveParams, use_lm: bool) -> None:
+    if params.iterations < 0:
+        raise ValueError(f"iterations must be >= 0, got {params.iterations}")
+    wp.launch(
+        _solve,
+        dim=data.person_capacity,
+        inputs=[
+            int(use_lm),
+            int(params.iterations),
+            float(params.w_limit),
+            float(params.lm_lambda),
+            float(params.step),
+            model.joint_parent,
+            model.joint_dof_start,
+            model.joint_dof_count,
+            model.dof_kind,
+            model.dof_axis,
+            model.dof_lower,
+            model.dof_upper,
+            model.dof_smooth,
+            model.kp_joint,
+            data.active,
+            data.bone_offset,
+            data.kp_offset,
+            data.root_base,
+            data.camera,
+            data.obs_px,
+            data.obs_w,
+            data.sigma,
+            data.sigma_start,
+            data.smooth_w,
+            data.dof_pred,
+            data.dof,
+            data.dof_axis_w,
+            data.dof_pivot_w,
+            data.hess,
+            data.chol,
+            data.grad,
+            data.best,
+            data.step,
+            data.jac_idx,
+            data.jac_row,
+        ],
+        outputs=[data.joint_pos, data.joint_rot, data.kp_px, data.energy],
+        device=data.active.device,
+    )
+
+
+def solve_lm(model: Model, data: Data, params: SolveParams) -> None:
+    """Levenberg–Marquardt/IRLS solve of Eq. 1 for every active person, warm-started from ``data.dof``.
+
+    Leaves the solution in ``data.dof``, its FK in ``data.joint_pos/joint_rot``, the reprojection in
+    ``data.kp_px`` [px] and E in ``data.energy``.
+    """
+    _launch_solve(model, data, params, True)
+
+
+def solve_gradient_ascent(model: Model, data: Data, params: SolveParams) -> None:
+    """The paper's gradient ascent on Eq. 1 (Jacobi-preconditioned, fixed step); outputs as :func:`solve_lm`."""
+    _launch_solve(model, data, params, False)

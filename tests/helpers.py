@@ -1,0 +1,47 @@
+"""Test helpers: a small batch of random persons on the kernels."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from wtrack import load_skeleton
+from wtrack.slots import allocate, build_model, person_offsets
+
+CAMERA = np.array([1000.0, 1010.0, 640.0, 360.0], dtype=np.float32)  # fx, fy, cx, cy [px]
+FACING_CAMERA = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)  # x, y, z, w: body up (+y) to camera −y
+
+
+def random_pose(skel, rng: np.random.Generator, depth: float = 3.0, spread: float = 0.5) -> np.ndarray:
+    """A pose inside the joint limits (angles within ±spread rad), root about ``depth`` m in front of the camera."""
+    lo = np.maximum(skel.dof_lower, -spread)
+    hi = np.minimum(skel.dof_upper, spread)
+    dof = rng.uniform(lo, hi)
+    dof[0:3] = [rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), depth + rng.uniform(-0.5, 0.5)]
+    return dof
+
+
+def batch(persons: int, layout: str = "body25", seed: int = 0, requires_grad: bool = False, device: str = "cpu"):
+    """(skeleton, model, data, heights) with ``persons`` active random persons."""
+    skel = load_skeleton()
+    rng = np.random.default_rng(seed)
+    model = build_model(skel, layout, device=device)
+    data = allocate(model, persons, device=device, requires_grad=requires_grad)
+    heights = rng.uniform(1.5, 1.95, persons)
+    bones, kps = person_offsets(skel, layout, heights)
+    dofs = np.stack([random_pose(skel, rng) for _ in range(persons)])
+    data.bone_offset.assign(bones.astype(np.float32))
+    data.kp_offset.assign(kps.astype(np.float32))
+    data.root_base.assign(np.tile(FACING_CAMERA, (persons, 1)))
+    data.camera.assign(np.tile(CAMERA, (persons, 1)))
+    data.dof.assign(dofs.astype(np.float32))
+    data.active.assign(np.ones(persons, dtype=np.int32))
+    return skel, model, data, heights
+
+
+def set_observations(data, obs: np.ndarray, conf: np.ndarray, sigma: float = 30.0) -> None:
+    data.obs_px.assign(obs.astype(np.float32))
+    data.obs_w.assign(conf.astype(np.float32))
+    data.sigma.fill_(sigma)
+    data.sigma_start.fill_(sigma)
+    wp.synchronize()

@@ -1,0 +1,360 @@
+"""Skeletons as data: loading, validation, keypoint layouts and per-object sizing (paper section 4.1).
+
+A skeleton file (JSON, ``"format": "wtrack.skeleton/1"``) lists joints in topological order. Each joint names its
+parent, its degrees of freedom and, for every joint but the root, the rest bone from the parent: a direction in the
+body frame and a length as a fraction of the object's size (stature for a human). Keypoints of a 2D layout attach to
+*sites*: every joint is a site with zero offset, and extra sites are points fixed in a joint's frame (eyes, ears,
+toes, heels). See ``docs/SKELETON_FORMAT.md`` for the full format.
+
+Conventions: body frame ``left = +x, up = +y, forward = +z`` (right-handed); lengths in fractions of size in the
+file, metres once personalised; limits in degrees in the file, radians in memory.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+DOF_TYPES = {"free": 6, "ball": 3, "hinge": 1, "fixed": 0}
+"""Degrees of freedom per joint type: free = 3 translations + 3 rotations, ball = 3 rotations, hinge = 1."""
+
+DOF_ROTATION = 0
+DOF_TRANSLATION = 1
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+_UNLIMITED = 1.0e4  # radians or metres: "no limit" without infinities in the kernels
+
+
+@dataclass
+class Skeleton:
+    """An articulated object's kinematic tree, its sites and its 2D keypoint layouts.
+
+    Array attributes (all NumPy, float64 unless stated):
+        joint_parent: parent index per joint, ``-1`` for the root, shape [joint_count], int32.
+        bone_fraction: rest offset from the parent joint in the body frame, in fractions of size,
+            shape [joint_count, 3] (zero for the root).
+        dof_joint: joint owning each degree of freedom, shape [dof_count], int32.
+        dof_kind: ``DOF_ROTATION`` or ``DOF_TRANSLATION``, shape [dof_count], int32.
+        dof_axis: unit axis in the joint's parent frame (rotations applied in order), shape [dof_count, 3].
+        dof_lower, dof_upper: limits [rad] for rotations, ``±1e4`` when unlimited, shape [dof_count].
+        joint_dof_start, joint_dof_count: the contiguous DOF range of each joint, shape [joint_count], int32.
+        site_joint: joint whose frame carries each site, shape [site_count], int32.
+        site_fraction: site offset in that joint's frame, fractions of size, shape [site_count, 3].
+    """
+
+    name: str
+    path: str
+    joint_names: list[str]
+    joint_parent: np.ndarray
+    joint_dof_type: list[str]
+    bone_fraction: np.ndarray
+    dof_joint: np.ndarray
+    dof_kind: np.ndarray
+    dof_axis: np.ndarray
+    dof_lower: np.ndarray
+    dof_upper: np.ndarray
+    dof_names: list[str]
+    joint_dof_start: np.ndarray
+    joint_dof_count: np.ndarray
+    site_names: list[str]
+    site_joint: np.ndarray
+    site_fraction: np.ndarray
+    layouts: dict[str, list[str]]
+    size_name: str = "height"
+    size_default: float = 1.70
+    size_min: float = 0.05
+    size_max: float = 10.0
+    init: dict = field(default_factory=dict)
+    sources: dict = field(default_factory=dict)
+
+    # ---- sizes -------------------------------------------------------------------------------------------------
+    @property
+    def joint_count(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def dof_count(self) -> int:
+        return len(self.dof_joint)
+
+    @property
+    def site_count(self) -> int:
+        return len(self.site_names)
+
+    def joint_index(self, name: str) -> int:
+        try:
+            return self.joint_names.index(name)
+        except ValueError:
+            raise KeyError(f"skeleton '{self.name}' has no joint '{name}'") from None
+
+    def site_index(self, name: str) -> int:
+        try:
+            return self.site_names.index(name)
+        except ValueError:
+            raise KeyError(f"skeleton '{self.name}' has no site '{name}'") from None
+
+    # ---- layouts -----------------------------------------------------------------------------------------------
+    def layout_sites(self, layout: str) -> np.ndarray:
+        """Site index of every keypoint of ``layout``, shape [keypoint_count], int32."""
+        if layout not in self.layouts:
+            known = ", ".join(sorted(self.layouts))
+            raise ValueError(f"skeleton '{self.name}' has no keypoint layout '{layout}' (known: {known})")
+        return np.array([self.site_index(s) for s in self.layouts[layout]], dtype=np.int32)
+
+    # ---- personalisation ---------------------------------------------------------------------------------------
+    def bone_offsets(self, size: float | np.ndarray) -> np.ndarray:
+        """Rest bone offsets [m] for objects of the given size(s) [m].
+
+        Args:
+            size: a scalar or an array of shape [n].
+        Returns:
+            shape [joint_count, 3] for a scalar, [n, joint_count, 3] for an array.
+        """
+        s = np.asarray(size, dtype=np.float64)
+        return s[..., None, None] * self.bone_fraction
+
+    def site_offsets(self, size: float | np.ndarray) -> np.ndarray:
+        """Site offsets [m] in their joints' frames, shape [site_count, 3] or [n, site_count, 3]."""
+        s = np.asarray(size, dtype=np.float64)
+        return s[..., None, None] * self.site_fraction
+
+    def rest_joint_positions(self, size: float = 1.0) -> np.ndarray:
+        """Joint positions [m] of the rest pose in the body frame, root at the origin, shape [joint_count, 3]."""
+        pos = np.zeros((self.joint_count, 3))
+        for j in range(1, self.joint_count):
+            pos[j] = pos[self.joint_parent[j]] + size * self.bone_fraction[j]
+        return pos
+
+    def rest_site_positions(self, size: float = 1.0) -> np.ndarray:
+        """Site positions [m] of the rest pose in the body frame, shape [site_count, 3]."""
+        return self.rest_joint_positions(size)[self.site_joint] + size * self.site_fraction
+
+    def bone_lengths(self, size: float = 1.0) -> np.ndarray:
+        """Length [m] of the bone ending at each joint (0 for the root), shape [joint_count]."""
+        return np.linalg.norm(self.bone_offsets(size), axis=-1)
+
+    def rest_extent(self) -> float:
+        """Vertical extent of the rest pose (sites included) in fractions of size; 1.0 for a human's stature."""
+        y = np.concatenate([self.rest_joint_positions()[:, 1], self.rest_site_positions()[:, 1]])
+        return float(y.max() - y.min())
+
+
+# ---- loading and validation --------------------------------------------------------------------------------------
+def _fail(path: str, where: str, problem: str) -> ValueError:
+    return ValueError(f"{path}: {where}: {problem}")
+
+
+def _vec3(path: str, where: str, value, what: str) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise _fail(path, where, f"{what} must be 3 numbers, got {value!r}") from None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise _fail(path, where, f"{what} must be 3 finite numbers, got {value!r}")
+    return v
+
+
+def load_skeleton(source: str | Path | dict | None = None) -> Skeleton:
+    """Load and validate a skeleton.
+
+    Args:
+        source: a path to a skeleton JSON file, the name of a shipped skeleton (``"human26"``, ``"hand21"``), an
+            already-parsed dict, or ``None`` for the default human skeleton.
+    Raises:
+        ValueError: naming the file, the joint and the problem, for any malformed skeleton.
+    """
+    if source is None:
+        source = "human26"
+    if isinstance(source, dict):
+        return _parse(source, "<dict>")
+    text_path = Path(source)
+    if not text_path.suffix and not text_path.exists():
+        shipped = resources.files("wtrack") / "data" / "skeletons" / f"{source}.json"
+        if not shipped.is_file():
+            known = sorted(p.name[:-5] for p in (resources.files("wtrack") / "data" / "skeletons").iterdir())
+            raise ValueError(f"unknown skeleton '{source}' (shipped: {', '.join(known)}; or give a .json path)")
+        return _parse(json.loads(shipped.read_text()), f"{source}.json")
+    path = str(text_path)
+    try:
+        doc = json.loads(text_path.read_text())
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read skeleton file: {e.strerror or e}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+    return _parse(doc, path)
+
+
+def _parse(doc: dict, path: str) -> Skeleton:
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: a skeleton file must hold a JSON object")
+    joints = doc.get("joints")
+    if not isinstance(joints, list) or not joints:
+        raise _fail(path, "joints", "must be a non-empty list")
+
+    names: list[str] = []
+    for i, j in enumerate(joints):
+        if not isinstance(j, dict) or not isinstance(j.get("name"), str) or not j["name"]:
+            raise _fail(path, f"joint #{i}", "every joint needs a non-empty string 'name'")
+        if j["name"] in names:
+            raise _fail(path, f"joint '{j['name']}'", "duplicate joint name")
+        names.append(j["name"])
+    index = {n: i for i, n in enumerate(names)}
+
+    # Parents: unknown names, cycles and order are told apart so the message says which.
+    parent_names = [j.get("parent") for j in joints]
+    for i, (name, p) in enumerate(zip(names, parent_names, strict=True)):
+        if p is not None and p not in index:
+            raise _fail(path, f"joint '{name}'", f"unknown parent '{p}'")
+        if p == name:
+            raise _fail(path, f"joint '{name}'", "is its own parent (a cycle)")
+    for name in names:
+        seen = {name}
+        p = parent_names[index[name]]
+        while p is not None:
+            if p in seen:
+                raise _fail(path, f"joint '{name}'", f"its parent chain has a cycle through '{p}'")
+            seen.add(p)
+            p = parent_names[index[p]]
+    roots = [n for n, p in zip(names, parent_names, strict=True) if p is None]
+    if len(roots) != 1 or parent_names[0] is not None:
+        raise _fail(path, "joints", f"exactly one root, listed first, is required (roots: {roots})")
+    for i, (name, p) in enumerate(zip(names, parent_names, strict=True)):
+        if p is not None and index[p] >= i:
+            raise _fail(path, f"joint '{name}'", f"parent '{p}' is listed after its child (joints must be topological)")
+
+    parent = np.array([-1 if p is None else index[p] for p in parent_names], dtype=np.int32)
+    bone = np.zeros((len(names), 3))
+    dof_joint, dof_kind, dof_axis, dof_lo, dof_hi, dof_names = [], [], [], [], [], []
+    dof_start = np.zeros(len(names), dtype=np.int32)
+    dof_count = np.zeros(len(names), dtype=np.int32)
+    dof_types: list[str] = []
+    for i, j in enumerate(joints):
+        name = j["name"]
+        where = f"joint '{name}'"
+        dtype = j.get("dof", "fixed")
+        if dtype not in DOF_TYPES:
+            raise _fail(path, where, f"unknown DOF type '{dtype}' (known: {', '.join(DOF_TYPES)})")
+        if i == 0 and dtype != "free":
+            raise _fail(path, where, "the root must have DOF type 'free'")
+        if i > 0 and dtype == "free":
+            raise _fail(path, where, "only the root may have DOF type 'free'")
+        dof_types.append(dtype)
+        if i > 0:
+            if "length" not in j or "direction" not in j:
+                raise _fail(path, where, "needs 'direction' and 'length' (fraction of size)")
+            length = j["length"]
+            if not isinstance(length, (int, float)) or not np.isfinite(length):
+                raise _fail(path, where, f"length must be a number, got {length!r}")
+            if length < 0:
+                raise _fail(path, where, f"negative length {length}")
+            d = _vec3(path, where, j["direction"], "direction")
+            n = np.linalg.norm(d)
+            if n < 1e-9 and length > 0:
+                raise _fail(path, where, "direction is zero")
+            bone[i] = d / n * length if n > 0 else 0.0
+
+        axes: list[tuple[int, np.ndarray, str]] = []  # (kind, axis, label)
+        if dtype == "free":
+            for a in "xyz":
+                axes.append((DOF_TRANSLATION, np.array(_AXES[a]), f"t{a}"))
+        if dtype in ("free", "ball"):
+            order = j.get("axes", "xyz")
+            if not isinstance(order, str) or sorted(order) != ["x", "y", "z"]:
+                raise _fail(path, where, f"'axes' must be a permutation of 'xyz', got {order!r}")
+            for a in order:
+                axes.append((DOF_ROTATION, np.array(_AXES[a]), f"r{a}"))
+        elif dtype == "hinge":
+            ax = _vec3(path, where, j.get("axis", [1, 0, 0]), "axis")
+            if np.linalg.norm(ax) < 1e-9:
+                raise _fail(path, where, "hinge axis is zero")
+            axes.append((DOF_ROTATION, ax / np.linalg.norm(ax), "r"))
+
+        rot_count = sum(1 for k, _, _ in axes if k == DOF_ROTATION)
+        limits = j.get("limits_deg", [None] * rot_count)
+        if not isinstance(limits, list) or len(limits) != rot_count:
+            raise _fail(path, where, f"'limits_deg' needs {rot_count} entries ([min, max] or null), got {limits!r}")
+        dof_start[i] = len(dof_joint)
+        r = 0
+        for kind, ax, label in axes:
+            lo, hi = -_UNLIMITED, _UNLIMITED
+            if kind == DOF_ROTATION:
+                lim = limits[r]
+                r += 1
+                if lim is not None:
+                    if not (isinstance(lim, list) and len(lim) == 2 and all(isinstance(v, (int, float)) for v in lim)):
+                        raise _fail(path, where, f"a limit must be [min, max] in degrees or null, got {lim!r}")
+                    if lim[0] > lim[1]:
+                        raise _fail(path, where, f"limit min {lim[0]} > max {lim[1]} on axis {label}")
+                    lo, hi = np.deg2rad(lim[0]), np.deg2rad(lim[1])
+            dof_joint.append(i)
+            dof_kind.append(kind)
+            dof_axis.append(ax)
+            dof_lo.append(lo)
+            dof_hi.append(hi)
+            dof_names.append(f"{name}.{label}")
+        dof_count[i] = len(dof_joint) - dof_start[i]
+
+    site_names = list(names)
+    site_joint = list(range(len(names)))
+    site_frac = [np.zeros(3) for _ in names]
+    for k, s in enumerate(doc.get("sites", [])):
+        if not isinstance(s, dict) or not isinstance(s.get("name"), str):
+            raise _fail(path, f"site #{k}", "needs a string 'name'")
+        where = f"site '{s['name']}'"
+        if s["name"] in site_names:
+            raise _fail(path, where, "duplicate site name (joints are sites already)")
+        if s.get("joint") not in index:
+            raise _fail(path, where, f"unknown joint '{s.get('joint')}'")
+        site_names.append(s["name"])
+        site_joint.append(index[s["joint"]])
+        site_frac.append(_vec3(path, where, s.get("offset", [0, 0, 0]), "offset"))
+
+    layouts = doc.get("layouts", {})
+    if not isinstance(layouts, dict):
+        raise _fail(path, "layouts", "must be an object mapping layout names to lists of site names")
+    for lname, kps in layouts.items():
+        if not isinstance(kps, list) or not kps:
+            raise _fail(path, f"layout '{lname}'", "must be a non-empty list of site names")
+        for kp in kps:
+            if kp not in site_names:
+                raise _fail(path, f"layout '{lname}'", f"keypoint '{kp}' is not a joint or site of this skeleton")
+
+    init = doc.get("init", {})
+    for key, groups in init.items():
+        flat = [g for grp in groups for g in (grp if isinstance(grp, list) else [grp])]
+        for s in flat:
+            if s not in site_names:
+                raise _fail(path, f"init.{key}", f"'{s}' is not a joint or site of this skeleton")
+
+    size = doc.get("size", {})
+    size_default = float(size.get("default", 1.0))
+    if not size_default > 0:
+        raise _fail(path, "size.default", f"must be > 0, got {size_default}")
+    return Skeleton(
+        name=str(doc.get("name", Path(path).stem)),
+        path=path,
+        joint_names=names,
+        joint_parent=parent,
+        joint_dof_type=dof_types,
+        bone_fraction=bone,
+        dof_joint=np.array(dof_joint, dtype=np.int32),
+        dof_kind=np.array(dof_kind, dtype=np.int32),
+        dof_axis=np.array(dof_axis, dtype=np.float64).reshape(-1, 3),
+        dof_lower=np.array(dof_lo),
+        dof_upper=np.array(dof_hi),
+        dof_names=dof_names,
+        joint_dof_start=dof_start,
+        joint_dof_count=dof_count,
+        site_names=site_names,
+        site_joint=np.array(site_joint, dtype=np.int32),
+        site_fraction=np.array(site_frac).reshape(-1, 3),
+        layouts={k: list(v) for k, v in layouts.items()},
+        size_name=str(size.get("name", "size")),
+        size_default=size_default,
+        size_min=float(size.get("min", 0.05 * size_default)),
+        size_max=float(size.get("max", 10.0 * size_default)),
+        init=init,
+        sources=doc.get("sources", {}),
+    )
