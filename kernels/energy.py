@@ -1,9 +1,10 @@
 """The per-person energy of paper Eq. 1 and its gradient (analytic, and through ``wp.Tape``).
 
-    E = E_FIT − w_L·E_L − w_A·E_A
+    E = E_FIT − w_L·E_L − w_A·E_A − w_P·E_P
     E_FIT = Σ_k w_k · exp(−‖Φ(f_k(θ)) − j_k‖² / σ²)            (Eq. 5; w_k the detector confidence)
     E_L   = Σ_d (max(0, θ_d − hi_d) + min(0, θ_d − lo_d))²      (joint limits) [rad²]
     E_A   = Σ_d s_d · (θ_d − θ̂_d)²                              (smoothness against the constant-velocity θ̂)
+    E_P   = Σ_d prior_d · θ_d²                                   (a weak pull to the rest pose; not in the paper)
 
 σ [px] is per person; w_A·(history present) is ``data.smooth_w``; s_d is ``model.dof_smooth``.
 """
@@ -38,6 +39,7 @@ def _energy_terms(
     dof_lower: wp.array[float],
     dof_upper: wp.array[float],
     dof_smooth: wp.array[float],
+    dof_prior: wp.array[float],
     # Data in:
     active: wp.array[int],
     obs_px: wp.array2d[wp.vec2],
@@ -48,6 +50,7 @@ def _energy_terms(
     dof: wp.array2d[float],
     dof_pred: wp.array2d[float],
     w_limit: float,
+    w_pose: float,
     # Data out:
     energy_out: wp.array[float],
 ):
@@ -64,10 +67,12 @@ def _energy_terms(
         d = t - K
         v = limit_violation(dof[p, d], dof_lower[d], dof_upper[d])
         delta = dof[p, d] - dof_pred[p, d]
-        wp.atomic_add(energy_out, p, -w_limit * v * v - smooth_w[p] * dof_smooth[d] * delta * delta)
+        theta = dof[p, d]
+        e = -w_limit * v * v - smooth_w[p] * dof_smooth[d] * delta * delta - w_pose * dof_prior[d] * theta * theta
+        wp.atomic_add(energy_out, p, e)
 
 
-def _launch_energy_terms(model: Model, data: Data, w_limit: float) -> None:
+def _launch_energy_terms(model: Model, data: Data, w_limit: float, w_pose: float) -> None:
     dev = data.active.device
     wp.launch(_energy_zero, dim=data.person_capacity, inputs=[data.active], outputs=[data.energy], device=dev)
     wp.launch(
@@ -77,6 +82,7 @@ def _launch_energy_terms(model: Model, data: Data, w_limit: float) -> None:
             model.dof_lower,
             model.dof_upper,
             model.dof_smooth,
+            model.dof_prior,
             data.active,
             data.obs_px,
             data.obs_w,
@@ -86,20 +92,21 @@ def _launch_energy_terms(model: Model, data: Data, w_limit: float) -> None:
             data.dof,
             data.dof_pred,
             float(w_limit),
+            float(w_pose),
         ],
         outputs=[data.energy],
         device=dev,
     )
 
 
-def energy(model: Model, data: Data, w_limit: float) -> None:
+def energy(model: Model, data: Data, w_limit: float, w_pose: float = 0.0) -> None:
     """E of Eq. 1 at ``data.dof`` for every active person into ``data.energy`` (runs FK and projection)."""
     forward_kinematics(model, data)
     project_keypoints(model, data)
-    _launch_energy_terms(model, data, w_limit)
+    _launch_energy_terms(model, data, w_limit, w_pose)
 
 
-def energy_gradient_tape(model: Model, data: Data, w_limit: float, grad_out: wp.array) -> None:
+def energy_gradient_tape(model: Model, data: Data, w_limit: float, grad_out: wp.array, w_pose: float = 0.0) -> None:
     """dE/dθ [P, D] by reverse-mode automatic differentiation of FK → projection → energy (``wp.Tape``).
 
     ``data`` must be allocated with ``requires_grad=True``.
@@ -108,7 +115,7 @@ def energy_gradient_tape(model: Model, data: Data, w_limit: float, grad_out: wp.
         raise ValueError("energy_gradient_tape needs Data allocated with requires_grad=True")
     tape = wp.Tape()
     with tape:
-        energy(model, data, w_limit)
+        energy(model, data, w_limit, w_pose)
     tape.backward(grads={data.energy: wp.ones_like(data.energy)})
     wp.copy(grad_out, data.dof.grad)
     tape.zero()
@@ -124,6 +131,7 @@ def _energy_gradient(
     dof_lower: wp.array[float],
     dof_upper: wp.array[float],
     dof_smooth: wp.array[float],
+    dof_prior: wp.array[float],
     kp_joint: wp.array[int],
     # Data in:
     active: wp.array[int],
@@ -140,6 +148,7 @@ def _energy_gradient(
     dof_axis_w: wp.array2d[wp.vec3],
     dof_pivot_w: wp.array2d[wp.vec3],
     w_limit: float,
+    w_pose: float,
     # Data out:
     grad_out: wp.array2d[float],
 ):
@@ -149,7 +158,8 @@ def _energy_gradient(
     for d in range(dof.shape[1]):
         v = limit_violation(dof[p, d], dof_lower[d], dof_upper[d])
         delta = dof[p, d] - dof_pred[p, d]
-        grad_out[p, d] = -2.0 * w_limit * v - 2.0 * smooth_w[p] * dof_smooth[d] * delta
+        prior = 2.0 * w_pose * dof_prior[d] * dof[p, d]
+        grad_out[p, d] = -2.0 * w_limit * v - 2.0 * smooth_w[p] * dof_smooth[d] * delta - prior
     s2 = sigma[p] * sigma[p]
     cam = camera[p]
     for k in range(kp_joint.shape[0]):
@@ -171,7 +181,7 @@ def _energy_gradient(
                 j = joint_parent[j]
 
 
-def energy_gradient(model: Model, data: Data, w_limit: float, grad_out: wp.array) -> None:
+def energy_gradient(model: Model, data: Data, w_limit: float, grad_out: wp.array, w_pose: float = 0.0) -> None:
     """dE/dθ [P, D] from the analytic Jacobian (runs FK first)."""
     forward_kinematics(model, data)
     wp.launch(
@@ -185,6 +195,7 @@ def energy_gradient(model: Model, data: Data, w_limit: float, grad_out: wp.array
             model.dof_lower,
             model.dof_upper,
             model.dof_smooth,
+            model.dof_prior,
             model.kp_joint,
             data.active,
             data.kp_offset,
@@ -200,6 +211,7 @@ def energy_gradient(model: Model, data: Data, w_limit: float, grad_out: wp.array
             data.dof_axis_w,
             data.dof_pivot_w,
             float(w_limit),
+            float(w_pose),
         ],
         outputs=[grad_out],
         device=data.active.device,

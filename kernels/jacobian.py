@@ -12,6 +12,8 @@ from .math import project_jacobian_u, project_jacobian_v
 from .projection import keypoint_world
 from .types import DOF_TRANSLATION, Data, Model
 
+wp.set_module_options({"enable_backward": False})  # never differentiated
+
 
 @wp.func
 def point_dof_derivative(d: int, x: wp.vec3, dof_kind: wp.array[int], axis_w: wp.vec3, pivot_w: wp.vec3) -> wp.vec3:

@@ -22,7 +22,14 @@ from .fk import fk_person
 from .jacobian import point_dof_derivative
 from .math import project_jacobian_u, project_jacobian_v, project_point
 from .projection import keypoint_world
-from .types import Data, Model, SolveParams
+from .types import DOF_TRANSLATION, Data, Model, SolveParams
+
+MAX_STEP_ROT = wp.constant(0.6)
+"""Largest change of a rotation DOF in one LM step [rad]."""
+MAX_STEP_TRANS = wp.constant(0.5)
+"""Largest change of a root translation in one LM step [m]."""
+# Forward-only: the solver is never differentiated, which halves the compile time.
+wp.set_module_options({"enable_backward": False})
 
 DAMPING_ABS = wp.constant(1.0e-4)
 """Absolute diagonal damping: keeps unobserved DOFs (no keypoint below them) still and the factorisation defined."""
@@ -36,41 +43,53 @@ def annealed_sigma(it: int, iterations: int, sigma_start: float, sigma_end: floa
 
 
 @wp.func
-def person_cost(
+def person_residuals(
     p: int,
-    sigma_p: float,
     w_limit: float,
+    w_pose: float,
     # Model:
     dof_lower: wp.array[float],
     dof_upper: wp.array[float],
     dof_smooth: wp.array[float],
+    dof_prior: wp.array[float],
     kp_joint: wp.array[int],
     # Data in:
     kp_offset: wp.array2d[wp.vec3],
     camera: wp.array[wp.vec4],
     obs_px: wp.array2d[wp.vec2],
-    obs_w: wp.array2d[float],
     smooth_w: wp.array[float],
     dof: wp.array2d[float],
     dof_pred: wp.array2d[float],
     joint_pos: wp.array2d[wp.vec3],
     joint_rot: wp.array2d[wp.quat],
+    # Data out:
+    r2_out: wp.array2d[float],
 ) -> float:
-    """F = Σ w(1 − exp(−r²/σ²)) + w_L·E_L + w_A·E_A of person p at the FK already in joint_pos/joint_rot."""
-    f = 0.0
-    s2 = sigma_p * sigma_p
+    """Squared reprojection errors [px²] into r2_out[p]; returns the σ-independent w_L·E_L + w_A·E_A + w_P·E_P."""
     cam = camera[p]
     for k in range(kp_joint.shape[0]):
-        w = obs_w[p, k]
-        if w > 0.0:
-            x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
-            r = project_point(x, cam) - obs_px[p, k]
-            f += w * (1.0 - wp.exp(-wp.dot(r, r) / s2))
+        x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
+        r = project_point(x, cam) - obs_px[p, k]
+        r2_out[p, k] = wp.dot(r, r)
+    prior = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     sw = smooth_w[p]
     for d in range(dof.shape[1]):
         v = limit_violation(dof[p, d], dof_lower[d], dof_upper[d])
         delta = dof[p, d] - dof_pred[p, d]
-        f += w_limit * v * v + sw * dof_smooth[d] * delta * delta
+        theta = dof[p, d]
+        prior += w_limit * v * v + sw * dof_smooth[d] * delta * delta + w_pose * dof_prior[d] * theta * theta
+    return prior
+
+
+@wp.func
+def data_cost(p: int, sigma_p: float, obs_w: wp.array2d[float], r2: wp.array2d[float]) -> float:
+    """Σ_k w_k (1 − exp(−r_k²/σ²)): the Welsch form of −E_FIT (up to the constant Σ w)."""
+    f = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    s2 = sigma_p * sigma_p
+    for k in range(obs_w.shape[1]):
+        w = obs_w[p, k]
+        if w > 0.0:
+            f += w * (1.0 - wp.exp(-r2[p, k] / s2))
     return f
 
 
@@ -79,6 +98,7 @@ def build_normal_equations(
     p: int,
     sigma_p: float,
     w_limit: float,
+    w_pose: float,
     # Model:
     joint_parent: wp.array[int],
     joint_dof_start: wp.array[int],
@@ -87,6 +107,7 @@ def build_normal_equations(
     dof_lower: wp.array[float],
     dof_upper: wp.array[float],
     dof_smooth: wp.array[float],
+    dof_prior: wp.array[float],
     kp_joint: wp.array[int],
     # Data in:
     kp_offset: wp.array2d[wp.vec3],
@@ -123,7 +144,7 @@ def build_normal_equations(
             jv = project_jacobian_v(x, cam)
             # Only the DOFs on the keypoint's chain to the root have non-zero columns: gather them, then the
             # rank-2 update touches n² entries instead of D².
-            n = 0
+            n = int(0)  # noqa: UP018 (a dynamic Warp variable)
             j = kp_joint[k]
             while j >= 0:
                 start = joint_dof_start[j]
@@ -146,8 +167,9 @@ def build_normal_equations(
     for d in range(D):
         theta = dof[p, d]
         v = limit_violation(theta, dof_lower[d], dof_upper[d])
-        h = sw * dof_smooth[d]
-        g = h * (theta - dof_pred[p, d]) + w_limit * v
+        hp = w_pose * dof_prior[d]
+        h = sw * dof_smooth[d] + hp
+        g = sw * dof_smooth[d] * (theta - dof_pred[p, d]) + w_limit * v + hp * theta
         if v != 0.0:
             h += w_limit
         hess[p, d, d] = hess[p, d, d] + h
@@ -203,7 +225,7 @@ def finish_person(
     energy_out: wp.array[float],
 ):
     """Reprojected keypoints and E = Σw − F at the final pose (FK already evaluated there)."""
-    wsum = 0.0
+    wsum = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for k in range(kp_joint.shape[0]):
         x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
         kp_px_out[p, k] = project_point(x, camera[p])
@@ -216,6 +238,7 @@ def _solve(
     use_lm: int,
     iterations: int,
     w_limit: float,
+    w_pose: float,
     lm_lambda: float,
     ga_step: float,
     # Model:
@@ -227,6 +250,7 @@ def _solve(
     dof_lower: wp.array[float],
     dof_upper: wp.array[float],
     dof_smooth: wp.array[float],
+    dof_prior: wp.array[float],
     kp_joint: wp.array[int],
     # Data in:
     active: wp.array[int],
@@ -252,6 +276,8 @@ def _solve(
     step: wp.array2d[float],
     jac_idx: wp.array2d[int],
     jac_row: wp.array2d[wp.vec2],
+    kp_r2: wp.array2d[float],
+    best_r2: wp.array2d[float],
     # Data out:
     joint_pos_out: wp.array2d[wp.vec3],
     joint_rot_out: wp.array2d[wp.quat],
@@ -262,44 +288,58 @@ def _solve(
     if active[p] == 0:
         return
     D = dof.shape[1]
-    lam = lm_lambda
-    f_best = 1.0e30
-    sigma_prev = -1.0
+    lam = float(lm_lambda)  # noqa: UP018 (a dynamic Warp variable)
+    prior_best = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    f_best = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for it in range(iterations + 1):
         s = annealed_sigma(it, iterations, sigma_start[p], sigma[p])
         fk_person(
             p, joint_parent, joint_dof_start, joint_dof_count, dof_axis, bone_offset, root_base, dof,
             joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w,
         )  # fmt: skip
-        f = person_cost(
-            p, s, w_limit, dof_lower, dof_upper, dof_smooth, kp_joint, kp_offset, camera, obs_px, obs_w, smooth_w,
-            dof, dof_pred, joint_pos_out, joint_rot_out,
+        prior = person_residuals(
+            p, w_limit, w_pose, dof_lower, dof_upper, dof_smooth, dof_prior, kp_joint, kp_offset, camera, obs_px,
+            smooth_w, dof, dof_pred, joint_pos_out, joint_rot_out, kp_r2,
         )  # fmt: skip
-        # While σ is still being annealed costs at different σ do not compare: take the step.
-        accept = f < f_best or s != sigma_prev or use_lm == 0
-        sigma_prev = s
+        # A step is judged at the σ it was computed for; the best pose's residuals are kept, so its cost at
+        # that σ is exact even while σ anneals.
+        s_step = annealed_sigma(wp.max(it - 1, 0), iterations, sigma_start[p], sigma[p])
+        f = data_cost(p, s_step, obs_w, kp_r2) + prior
+        accept = it == 0 or use_lm == 0
+        if not accept:
+            accept = f < data_cost(p, s_step, obs_w, best_r2) + prior_best
         if accept:
             f_best = f
+            prior_best = prior
             for d in range(D):
                 best[p, d] = dof[p, d]
-            lam = wp.max(lam * 0.3, 1.0e-5)
+            for k in range(kp_r2.shape[1]):
+                best_r2[p, k] = kp_r2[p, k]
+            if it > 0:
+                lam = wp.max(lam * 0.3, 1.0e-5)
         else:
             lam = lam * 5.0
         if it == iterations:
             break
         if accept:
             build_normal_equations(
-                p, s, w_limit, joint_parent, joint_dof_start, joint_dof_count, dof_kind, dof_lower, dof_upper,
-                dof_smooth, kp_joint, kp_offset, camera, obs_px, obs_w, smooth_w, dof, dof_pred, joint_pos_out,
-                joint_rot_out, dof_axis_w, dof_pivot_w, hess, grad, jac_idx, jac_row,
+                p, s, w_limit, w_pose, joint_parent, joint_dof_start, joint_dof_count, dof_kind, dof_lower,
+                dof_upper, dof_smooth, dof_prior, kp_joint, kp_offset, camera, obs_px, obs_w, smooth_w, dof, dof_pred,
+                joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w, hess, grad, jac_idx, jac_row,
             )  # fmt: skip
         if use_lm != 0:
             solve_damped(p, lam, hess, grad, chol, step)
+            # Projected LM: a capped step, then back into the joint limits. Redundant DOFs (clavicle twist and
+            # shoulder flexion move the arm alike) otherwise take huge opposite steps along the near-null space.
             for d in range(D):
-                dof[p, d] = best[p, d] + step[p, d]
+                cap = MAX_STEP_ROT
+                if dof_kind[d] == DOF_TRANSLATION:
+                    cap = MAX_STEP_TRANS
+                dof[p, d] = wp.clamp(best[p, d] + wp.clamp(step[p, d], -cap, cap), dof_lower[d], dof_upper[d])
         else:
             for d in range(D):
                 dof[p, d] = best[p, d] - ga_step * grad[p, d] / (hess[p, d, d] + DAMPING_ABS)
+    f_best = data_cost(p, sigma[p], obs_w, best_r2) + prior_best
     # Leave the best pose, with its FK, reprojection and energy.
     for d in range(D):
         dof[p, d] = best[p, d]
@@ -320,6 +360,7 @@ def _launch_solve(model: Model, data: Data, params: SolveParams, use_lm: bool) -
             int(use_lm),
             int(params.iterations),
             float(params.w_limit),
+            float(params.w_pose),
             float(params.lm_lambda),
             float(params.step),
             model.joint_parent,
@@ -330,6 +371,7 @@ def _launch_solve(model: Model, data: Data, params: SolveParams, use_lm: bool) -
             model.dof_lower,
             model.dof_upper,
             model.dof_smooth,
+            model.dof_prior,
             model.kp_joint,
             data.active,
             data.bone_offset,
@@ -352,6 +394,8 @@ def _launch_solve(model: Model, data: Data, params: SolveParams, use_lm: bool) -
             data.step,
             data.jac_idx,
             data.jac_row,
+            data.kp_r2,
+            data.best_r2,
         ],
         outputs=[data.joint_pos, data.joint_rot, data.kp_px, data.energy],
         device=data.active.device,

@@ -29,6 +29,7 @@ class Model:
         dof_lower: lower limit [rad or m], shape [D], float.
         dof_upper: upper limit [rad or m], shape [D], float.
         dof_smooth: per-DOF weight of the smoothness term [1/rad² or 1/m²], shape [D], float.
+        dof_prior: per-DOF weight of the pose prior E_P = Σ_d prior_d·θ_d² (0 for the root) [1/rad²], shape [D].
         kp_joint: joint carrying each keypoint, shape [K], int.
     """
 
@@ -40,6 +41,7 @@ class Model:
     dof_lower: wp.array
     dof_upper: wp.array
     dof_smooth: wp.array
+    dof_prior: wp.array
     kp_joint: wp.array
 
     @property
@@ -83,6 +85,7 @@ class Data:
         hess, chol: normal matrix and its factor, shape [P, D, D], float.
         grad, best, step: shape [P, D], float.
         jac_idx: shape [P, D], int; jac_row: shape [P, D], vec2.
+        kp_r2, best_r2: squared reprojection errors [px²] at the candidate and at the best pose, shape [P, K].
     """
 
     bone_offset: wp.array
@@ -110,6 +113,8 @@ class Data:
     step: wp.array
     jac_idx: wp.array
     jac_row: wp.array
+    kp_r2: wp.array
+    best_r2: wp.array
 
     @property
     def person_capacity(self) -> int:
@@ -123,12 +128,14 @@ class SolveParams:
     Attributes:
         iterations: solver iterations per frame (fixed, so the solve can be captured in a CUDA graph).
         w_limit: weight w_L of the joint-limit term E_L.
+        w_pose: weight w_P of the pose prior E_P (not in the paper; 0 reproduces Eq. 1).
         lm_lambda: initial Levenberg–Marquardt damping (relative to the diagonal).
         step: gradient-ascent step, a fraction of the Jacobi-preconditioned Newton step.
     """
 
     iterations: int = 10
     w_limit: float = 0.1
+    w_pose: float = 0.0
     lm_lambda: float = 1.0e-2
     step: float = 0.5
 
@@ -143,6 +150,7 @@ def make_model(
     dof_upper: np.ndarray,
     dof_smooth: np.ndarray,
     kp_joint: np.ndarray,
+    dof_prior: np.ndarray | None = None,
     device: wp.context.Devicelike = None,
 ) -> Model:
     """Build a Model on ``device`` from NumPy arrays (shapes as in :class:`Model`)."""
@@ -164,6 +172,9 @@ def make_model(
         dof_lower=arr(np.asarray(dof_lower, np.float32), wp.float32),
         dof_upper=arr(np.asarray(dof_upper, np.float32), wp.float32),
         dof_smooth=arr(np.asarray(dof_smooth, np.float32), wp.float32),
+        dof_prior=arr(
+            np.asarray(dof_prior if dof_prior is not None else np.zeros(len(dof_kind)), np.float32), wp.float32
+        ),
         kp_joint=arr(np.asarray(kp_joint, np.int32), wp.int32),
     )
 
@@ -203,6 +214,8 @@ def make_data(
         step=z((P, D), wp.float32),
         jac_idx=z((P, D), wp.int32),
         jac_row=z((P, D), wp.vec2),
+        kp_r2=z((P, K), wp.float32),
+        best_r2=z((P, K), wp.float32),
     )
     return data
 

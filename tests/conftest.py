@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import warp as wp
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 wp.init()
 
 SHARED = Path(os.environ.get("WTRACK_SHARED", Path(__file__).resolve().parents[1] / ".." / "shared")).resolve()

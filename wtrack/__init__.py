@@ -1,6 +1,25 @@
 """wtrack: real-time multi-person 3D skeleton tracking from one RGB camera."""
 
-from .skeleton import Skeleton, load_skeleton
+import warp as _wp
 
-__all__ = ["Skeleton", "load_skeleton"]
+# A library should not print Warp's banner and module-load lines; lower wp.config.log_level to see them.
+_wp.config.log_level = max(_wp.config.log_level, _wp.LOG_WARNING)
+
+from .camera import Camera  # noqa: E402
+from .config import Solver, TrackerConfig  # noqa: E402
+from .skeleton import Skeleton, load_skeleton  # noqa: E402
+from .tracker import Tracker  # noqa: E402
+from .types import Detections, PersonState, TrackStatus  # noqa: E402
+
+__all__ = [
+    "Camera",
+    "Detections",
+    "PersonState",
+    "Skeleton",
+    "Solver",
+    "TrackStatus",
+    "Tracker",
+    "TrackerConfig",
+    "load_skeleton",
+]
 __version__ = "0.1.0"

@@ -135,6 +135,48 @@ class Skeleton:
         """Length [m] of the bone ending at each joint (0 for the root), shape [joint_count]."""
         return np.linalg.norm(self.bone_offsets(size), axis=-1)
 
+    def forward_kinematics(
+        self, dof: np.ndarray, size: float | np.ndarray, root_base: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """NumPy FK (the reference for the Warp kernel, and the synthetic-scene generator).
+
+        Args:
+            dof: pose parameters, shape [..., D] (root translation [m] in the camera frame, then rotations [rad]).
+            size: object size(s) [m], scalar or shape [...].
+            root_base: body→camera rotation quaternions (x, y, z, w), shape [..., 4] or [4].
+        Returns:
+            joint positions [..., J, 3] and rotation matrices [..., J, 3, 3], camera frame.
+        """
+        dof = np.asarray(dof, dtype=np.float64)
+        batch = dof.shape[:-1]
+        size = np.broadcast_to(np.asarray(size, dtype=np.float64), batch)
+        base = quat_to_matrix(np.broadcast_to(np.asarray(root_base, dtype=np.float64), batch + (4,)))
+        J = self.joint_count
+        pos = np.zeros(batch + (J, 3))
+        rot = np.zeros(batch + (J, 3, 3))
+        for j in range(J):
+            par = self.joint_parent[j]
+            start, count = int(self.joint_dof_start[j]), int(self.joint_dof_count[j])
+            if par < 0:
+                r = base
+                x = dof[..., 0:3]
+                start, count = start + 3, count - 3
+            else:
+                r = rot[..., par, :, :]
+                x = pos[..., par, :] + np.einsum("...ab,b->...a", r, self.bone_fraction[j]) * size[..., None]
+            for d in range(start, start + count):
+                r = r @ axis_angle_to_matrix(self.dof_axis[d], dof[..., d])
+            pos[..., j, :] = x
+            rot[..., j, :, :] = r
+        return pos, rot
+
+    def site_positions(self, joint_pos: np.ndarray, joint_rot: np.ndarray, size, sites: np.ndarray) -> np.ndarray:
+        """Positions [..., S, 3] of the given site indices from FK results."""
+        size = np.asarray(size, dtype=np.float64)
+        j = self.site_joint[sites]
+        off = self.site_fraction[sites] * size[..., None, None]
+        return joint_pos[..., j, :] + np.einsum("...kab,...kb->...ka", joint_rot[..., j, :, :], off)
+
     def rest_extent(self) -> float:
         """Vertical extent of the rest pose (sites included) in fractions of size; 1.0 for a human's stature."""
         y = np.concatenate([self.rest_joint_positions()[:, 1], self.rest_site_positions()[:, 1]])
@@ -204,7 +246,7 @@ def _parse(doc: dict, path: str) -> Skeleton:
 
     # Parents: unknown names, cycles and order are told apart so the message says which.
     parent_names = [j.get("parent") for j in joints]
-    for i, (name, p) in enumerate(zip(names, parent_names, strict=True)):
+    for name, p in zip(names, parent_names, strict=True):
         if p is not None and p not in index:
             raise _fail(path, f"joint '{name}'", f"unknown parent '{p}'")
         if p == name:
@@ -358,3 +400,26 @@ def _parse(doc: dict, path: str) -> Skeleton:
         init=init,
         sources=doc.get("sources", {}),
     )
+
+
+def axis_angle_to_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] about one unit ``axis`` [3] by ``angle`` [...] radians (Rodrigues)."""
+    a = np.asarray(axis, dtype=np.float64)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    ang = np.asarray(angle, dtype=np.float64)[..., None, None]
+    return np.eye(3) + np.sin(ang) * k + (1 - np.cos(ang)) * (k @ k)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] of unit quaternions [..., 4] in (x, y, z, w) order."""
+    q = np.asarray(q, dtype=np.float64)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    m = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )  # fmt: skip
+    return m.reshape(q.shape[:-1] + (3, 3))

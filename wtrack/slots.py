@@ -29,6 +29,7 @@ def build_model(
         skeleton.dof_upper,
         smooth,
         skeleton.site_joint[sites],
+        dof_prior=(skeleton.dof_joint > 0).astype(np.float64),
         device=device,
     )
 

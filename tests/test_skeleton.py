@@ -1,0 +1,133 @@
+"""Skeleton files: validation messages, layouts, personalisation."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from wtrack import load_skeleton
+from wtrack.skeleton import DOF_TYPES
+from wtrack.slots import person_offsets
+
+LAYOUTS = ("coco17", "body25", "halpe26")
+LAYOUT_SIZES = {"coco17": 17, "body25": 25, "halpe26": 26, "coco18": 18}
+
+
+@pytest.fixture(scope="module")
+def human_doc():
+    from importlib import resources
+
+    return json.loads((resources.files("wtrack") / "data" / "skeletons" / "human26.json").read_text())
+
+
+def test_default_skeleton_size():
+    """The default human skeleton has the paper's size: 26 joints, 25 bones, 40-55 DOFs."""
+    skel = load_skeleton()
+    assert skel.joint_count == 26
+    assert int(np.sum(skel.bone_lengths() > 0)) == 25
+    assert 40 <= skel.dof_count <= 55
+    assert skel.joint_parent[0] == -1 and np.all(skel.joint_parent[1:] < np.arange(1, 26))
+    assert sum(DOF_TYPES[t] for t in skel.joint_dof_type) == skel.dof_count
+
+
+def test_rest_pose_is_one_stature_tall():
+    """Rest pose spans 1.0 H from toe/heel to vertex; hip joint height is Winter's 0.530 H."""
+    skel = load_skeleton()
+    assert skel.rest_extent() == pytest.approx(1.0, abs=1e-3)
+    pos = skel.rest_joint_positions()
+    floor = pos[:, 1].min()
+    assert pos[skel.joint_index("l_hip"), 1] - floor == pytest.approx(0.530, abs=1e-3)
+    assert pos[skel.joint_index("l_shoulder"), 1] - floor == pytest.approx(0.818, abs=1e-3)
+
+
+@pytest.mark.parametrize("layout", LAYOUTS + ("coco18",))
+def test_every_keypoint_maps_to_a_site(layout):
+    """Every keypoint of each layout resolves to a joint or a site fixed on a bone."""
+    skel = load_skeleton()
+    sites = skel.layout_sites(layout)
+    assert len(sites) == LAYOUT_SIZES[layout]
+    assert np.all((sites >= 0) & (sites < skel.site_count))
+    assert len(set(sites.tolist())) == len(sites)  # no two keypoints on the same site
+
+
+def test_personalised_bone_lengths_are_table_fractions_times_height(human_doc):
+    """Bone lengths of a personalised skeleton equal the file's fractions × height, for several heights."""
+    skel = load_skeleton()
+    fractions = np.array([j.get("length", 0.0) for j in human_doc["joints"]])
+    for h in (1.52, 1.70, 1.93):
+        np.testing.assert_allclose(skel.bone_lengths(h), fractions * h, rtol=1e-9, atol=1e-12)
+        bones, kps = person_offsets(skel, "coco17", h)
+        np.testing.assert_allclose(np.linalg.norm(bones, axis=-1), fractions * h, atol=1e-12)
+        assert kps.shape == (17, 3)
+    batch = skel.bone_offsets(np.array([1.5, 1.8]))
+    np.testing.assert_allclose(np.linalg.norm(batch, axis=-1), np.outer([1.5, 1.8], fractions), atol=1e-12)
+    # Named table values (Winter 2009): upper arm 0.186 H, thigh 0.245 H, shank 0.246 H.
+    h = 1.80
+    lengths = dict(zip(skel.joint_names, skel.bone_lengths(h), strict=True))
+    assert lengths["l_elbow"] == pytest.approx(0.186 * h)
+    assert lengths["r_knee"] == pytest.approx(0.245 * h)
+    assert lengths["l_ankle"] == pytest.approx(0.246 * h)
+
+
+def _write(tmp_path, doc, name="bad.json"):
+    p = tmp_path / name
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def _joint(doc, name):
+    return next(j for j in doc["joints"] if j["name"] == name)
+
+
+BAD_CASES = {
+    "cycle": (lambda d: _joint(d, "spine").update(parent="chest"), "spine", "cycle"),
+    "unknown_parent": (lambda d: _joint(d, "l_knee").update(parent="l_thigh"), "l_knee", "unknown parent 'l_thigh'"),
+    "parent_after_child": (
+        lambda d: d["joints"].insert(1, d["joints"].pop(d["joints"].index(_joint(d, "l_knee")))),
+        "l_knee",
+        "listed after its child",
+    ),
+    "negative_length": (lambda d: _joint(d, "r_elbow").update(length=-0.186), "r_elbow", "negative length"),
+    "unknown_dof": (lambda d: _joint(d, "l_wrist").update(dof="saddle"), "l_wrist", "unknown DOF type 'saddle'"),
+    "min_gt_max": (
+        lambda d: _joint(d, "r_knee").update(limits_deg=[[120, -5]]),
+        "r_knee",
+        "limit min 120 > max -5",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CASES))
+def test_bad_skeleton_files_name_file_joint_and_problem(tmp_path, human_doc, case):
+    """Each malformed skeleton raises ValueError naming the file, the joint and the problem."""
+    mutate, joint, problem = BAD_CASES[case]
+    doc = copy.deepcopy(human_doc)
+    mutate(doc)
+    path = _write(tmp_path, doc, f"{case}.json")
+    with pytest.raises(ValueError) as exc:
+        load_skeleton(path)
+    msg = str(exc.value)
+    assert str(path) in msg
+    assert f"'{joint}'" in msg
+    assert problem in msg
+
+
+def test_unreadable_and_malformed_json(tmp_path):
+    """Missing files and broken JSON give a ValueError with the path, not a traceback from json."""
+    with pytest.raises(ValueError, match="cannot read"):
+        load_skeleton(tmp_path / "nope.json")
+    p = tmp_path / "broken.json"
+    p.write_text("{ not json")
+    with pytest.raises(ValueError, match="broken.json: not valid JSON"):
+        load_skeleton(p)
+    with pytest.raises(ValueError, match="unknown skeleton 'octopus'"):
+        load_skeleton("octopus")
+
+
+def test_unknown_layout_lists_known():
+    """Asking for a layout the skeleton lacks names the known ones."""
+    with pytest.raises(ValueError, match="coco17"):
+        load_skeleton().layout_sites("mpii16")

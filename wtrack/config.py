@@ -1,0 +1,115 @@
+"""Tracker configuration: the defaults, and the paper's settings as a preset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from enum import Enum
+
+
+class Solver(str, Enum):
+    """Per-frame solver of Eq. 1: Levenberg–Marquardt/IRLS, or the paper's (preconditioned) gradient ascent."""
+
+    LM = "lm"
+    GRADIENT = "gradient"
+
+
+@dataclass
+class TrackerConfig:
+    """Settings of :class:`wtrack.Tracker`. Angles in radians, lengths in metres, unless named otherwise."""
+
+    solver: Solver | str = Solver.LM
+    """Per-frame solver (``"lm"`` or ``"gradient"``)."""
+    iterations: int = 10
+    """Fixed solver iterations per frame, for all persons at once."""
+    w_limit: float = 1.0
+    """Weight w_L of the joint-limit term E_L (paper: 0.1)."""
+    w_smooth: float = 0.5
+    """Weight w_A of the smoothness term E_A against the constant-velocity prediction (paper: 0.05)."""
+    w_pose: float = 0.01
+    """Weight w_P of a weak pull of every joint angle toward the rest pose (not in the paper: 0 there). It keeps
+    weakly observed angles (depth-ambiguous bends, twists) from drifting under detector noise."""
+    velocity_damping: float = 1.0
+    """Fraction of the last frame's velocity carried into the prediction θ̂ (1 = the paper's constant velocity)."""
+    smooth_translation_scale: float = 0.1
+    """Root motion [m] that costs as much smoothness as one radian of joint motion."""
+    sigma_fraction: float = 0.08
+    """σ of the Gaussian fit term (Eq. 5) as a fraction of the person's projected size in pixels."""
+    sigma_anneal_new: float = 10.0
+    """On a track's first frame σ starts this many times wider and narrows over the first half of iterations."""
+    alpha: float = 0.5
+    """Spawn threshold on a candidate's score (paper: α = 0.5)."""
+    keypoint_threshold: float = 0.2
+    """A keypoint counts as visible (for spawning and sizing) at or above this confidence."""
+    max_age: int = 5
+    """Frames a track survives unmatched before deletion (paper: 0, delete at once)."""
+    min_track_score: float = 0.2
+    """A matched candidate scoring below this counts as a miss (the paper's "very low score")."""
+    gate: float = 0.5
+    """Association gate on Eq. 4's cost, in units of the person's projected size."""
+    adapt_size: bool = True
+    """Personalise each skeleton to the person's size (paper §4.1); False uses the skeleton's default size."""
+    localize_root: bool = True
+    """Place each new skeleton by Eq. 2–3 (paper §4.2); False starts from the zero pose, as the paper's ablation."""
+    size: float | None = None
+    """Size [m] (height) of every person when the caller knows it; per-candidate sizes in Detections win."""
+    size_frames: int = 15
+    """Frames over which a ground-plane height estimate is refined (median) after a track appears."""
+    depth_fraction: float | None = None
+    """Eq. 2's H_trs3D as a fraction of size; None takes the skeleton's own torso length (paper: 0.3)."""
+    lost_velocity_decay: float = 0.7
+    """Per-frame decay of the extrapolated velocity of a lost track."""
+    min_person_px: float = 12.0
+    """Candidates whose visible keypoints span less than this [px] are ignored."""
+    lm_lambda: float = 1.0e-2
+    """Initial Levenberg–Marquardt damping."""
+    gradient_step: float = 0.5
+    """Gradient-ascent step, a fraction of the Jacobi-preconditioned Newton step."""
+    capacity: int = 16
+    """Initial number of person slots; doubles when full."""
+
+    def __post_init__(self) -> None:
+        self.solver = Solver(self.solver)
+        checks = {
+            "iterations": self.iterations >= 0,
+            "w_limit": self.w_limit >= 0,
+            "w_smooth": self.w_smooth >= 0,
+            "smooth_translation_scale": self.smooth_translation_scale > 0,
+            "sigma_fraction": self.sigma_fraction > 0,
+            "sigma_anneal_new": self.sigma_anneal_new >= 1,
+            "alpha": 0 <= self.alpha <= 1,
+            "max_age": self.max_age >= 0,
+            "gate": self.gate > 0,
+            "size_frames": self.size_frames >= 1,
+            "capacity": self.capacity >= 1,
+            "lost_velocity_decay": 0 <= self.lost_velocity_decay <= 1,
+            "velocity_damping": 0 <= self.velocity_damping <= 1,
+            "w_pose": self.w_pose >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError("TrackerConfig: invalid " + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad))
+        if self.size is not None and not self.size > 0:
+            raise ValueError(f"TrackerConfig: size must be > 0 [m], got {self.size}")
+
+    @classmethod
+    def paper(cls, **overrides) -> TrackerConfig:
+        """The paper's settings: α = 0.5, w_L = 0.1, w_A = 0.05, gradient ascent, delete at once, torso 0.3·H."""
+        base = cls(
+            solver=Solver.GRADIENT,
+            iterations=40,
+            w_limit=0.1,
+            w_smooth=0.05,
+            w_pose=0.0,
+            velocity_damping=1.0,
+            alpha=0.5,
+            max_age=0,
+            depth_fraction=0.3,
+        )
+        return replace(base, **overrides)
+
+    def replace(self, **changes) -> TrackerConfig:
+        return replace(self, **changes)
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]

@@ -1,0 +1,203 @@
+"""Procedural multi-person scenes made from the skeleton itself: exact 3D truth and its 2D keypoints.
+
+People walk along straight floor paths (in, across, out of view), stand, or wave, with a procedural gait; the
+camera has extrinsics (world Z up, floor z = 0). Used by the tests, the example and ``wtrack demo``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .camera import Camera, look_at
+from .skeleton import Skeleton, load_skeleton
+from .types import Detections
+
+EVAL_JOINTS = (
+    "pelvis", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle", "l_shoulder", "r_shoulder",
+    "l_elbow", "r_elbow", "l_wrist", "r_wrist", "neck", "head",
+)  # fmt: skip
+"""The joints every accuracy figure is computed on (observable from body keypoints; hands and toe tips are not)."""
+
+
+@dataclass
+class PersonSpec:
+    """One synthetic person.
+
+    Attributes:
+        size: height [m].
+        start, end: world floor positions [m] (x, y) at the first and last frame of its appearance.
+        first, last: frame range (inclusive) in which the person exists.
+        motion: ``"walk"``, ``"stand"`` or ``"wave"``.
+        facing: heading [rad] for ``stand``/``wave`` (0 = +x); walkers face their direction of travel.
+        phase: gait phase offset [rad].
+    """
+
+    size: float
+    start: tuple[float, float]
+    end: tuple[float, float]
+    first: int = 0
+    last: int = 10**9
+    motion: str = "walk"
+    facing: float = 0.0
+    phase: float = 0.0
+
+
+@dataclass
+class Scene:
+    """A synthetic sequence: per-frame Detections and the truth they were made from.
+
+    Attributes:
+        truth_joints: per frame, {person id: camera-frame joint positions [J, 3] [m]}.
+        truth_ids: per frame, the person id of each candidate in that frame's Detections (its order).
+        fully_visible: per frame, the ids whose every keypoint lies inside the image.
+    """
+
+    camera: Camera
+    skeleton: Skeleton
+    layout: str
+    fps: float
+    persons: list[PersonSpec]
+    frames: list[Detections] = field(default_factory=list)
+    truth_joints: list[dict[int, np.ndarray]] = field(default_factory=list)
+    truth_ids: list[list[int]] = field(default_factory=list)
+    fully_visible: list[set[int]] = field(default_factory=list)
+
+
+def default_camera(width: int = 1280, height: int = 720, fov_deg: float = 60.0, cam_height: float = 1.6) -> Camera:
+    """A camera 1.6 m up at the world origin looking along +y, pitched a little down at a point 6 m away."""
+    R, t = look_at(np.array([0.0, 0.0, cam_height]), np.array([0.0, 6.0, 1.0]))
+    base = Camera.from_fov(width, height, fov_deg)
+    return Camera(base.fx, base.fy, base.cx, base.cy, width, height, R=R, t=t)
+
+
+def _dof_index(skel: Skeleton) -> dict[str, int]:
+    return {n: i for i, n in enumerate(skel.dof_names)}
+
+
+def pose_dofs(skel: Skeleton, motion: str, t: float, phase: float, speed: float) -> np.ndarray:
+    """Joint rotations [rad] (root DOFs zero) of a procedural motion at time t [s]."""
+    ix = _dof_index(skel)
+    dof = np.zeros(skel.dof_count)
+
+    def put(name: str, value: float) -> None:
+        if name in ix:
+            dof[ix[name]] = value
+
+    if motion == "walk":
+        amp = min(1.0, speed / 1.3)
+        ph = 2 * np.pi * 0.9 * t + phase
+        s = np.sin(ph)
+        put("l_hip.rx", -0.4 * amp * s)
+        put("r_hip.rx", 0.4 * amp * s)
+        put("l_knee.r", 0.12 + 0.55 * amp * max(0.0, np.sin(ph + 1.3)))
+        put("r_knee.r", 0.12 + 0.55 * amp * max(0.0, np.sin(ph + 1.3 + np.pi)))
+        put("l_ankle.rx", 0.15 * amp * s)
+        put("r_ankle.rx", -0.15 * amp * s)
+        put("l_shoulder.rx", 0.35 * amp * s)
+        put("r_shoulder.rx", -0.35 * amp * s)
+        put("l_shoulder.rz", 0.12)
+        put("r_shoulder.rz", -0.12)
+        put("l_elbow.r", 0.35 + 0.2 * amp * max(0.0, -s))
+        put("r_elbow.r", 0.35 + 0.2 * amp * max(0.0, s))
+        put("chest.ry", 0.1 * amp * s)
+        put("spine.rx", 0.05)
+    elif motion == "wave":
+        # The arm rises over the first second (t counts from the person's first frame), then waves.
+        w = 2 * np.pi * 1.2 * t + phase
+        rise = min(1.0, t / 1.0)
+        put("r_shoulder.rz", rise * (-2.3 + 0.1 * np.sin(w)))
+        put("r_shoulder.rx", -0.3 * rise)
+        put("r_elbow.r", rise * (0.9 + 0.5 * np.sin(w)))
+        put("l_shoulder.rz", 0.15)
+        put("l_elbow.r", 0.2)
+        put("neck.ry", 0.2 * np.sin(0.5 * w))
+        put("l_knee.r", 0.05)
+        put("r_knee.r", 0.05)
+    else:  # stand: a little sway
+        put("spine.rz", 0.03 * np.sin(2 * np.pi * 0.3 * t + phase))
+        put("l_elbow.r", 0.15)
+        put("r_elbow.r", 0.15)
+        put("l_knee.r", 0.05)
+        put("r_knee.r", 0.05)
+    return dof
+
+
+def make_scene(
+    persons: list[PersonSpec],
+    frames: int,
+    *,
+    camera: Camera | None = None,
+    layout: str = "body25",
+    fps: float = 30.0,
+    noise_px: float = 0.0,
+    skeleton: Skeleton | None = None,
+    seed: int = 0,
+    shuffle: bool = True,
+) -> Scene:
+    """Render ``persons`` for ``frames`` frames into Detections, with the truth.
+
+    Args:
+        noise_px: standard deviation of Gaussian keypoint noise [px] (0 for exact keypoints).
+    """
+    skel = skeleton or load_skeleton()
+    cam = camera or default_camera()
+    rng = np.random.default_rng(seed)
+    sites = skel.layout_sites(layout)
+    K = len(sites)
+    rest = skel.rest_joint_positions()
+    pelvis_height = -min(rest[:, 1].min(), skel.rest_site_positions()[:, 1].min())
+    R_wc = cam.R if cam.R is not None else np.eye(3)
+    t_wc = cam.t if cam.t is not None else np.zeros(3)
+    scene = Scene(camera=cam, skeleton=skel, layout=layout, fps=fps, persons=persons)
+    for f in range(frames):
+        kps, confs, ids, truth, full = [], [], [], {}, set()
+        for pid, spec in enumerate(persons):
+            if not (spec.first <= f <= spec.last):
+                continue
+            span = max(min(spec.last, frames - 1) - spec.first, 1)
+            a = (f - spec.first) / span
+            start, end = np.asarray(spec.start, float), np.asarray(spec.end, float)
+            xy = start + a * (end - start)
+            vel = (end - start) * fps / span
+            speed = float(np.linalg.norm(vel))
+            heading = np.arctan2(vel[1], vel[0]) if spec.motion == "walk" and speed > 1e-6 else spec.facing
+            t = (f - spec.first) / fps
+            dof = pose_dofs(skel, spec.motion, t, spec.phase, speed)
+            fwd = np.array([np.cos(heading), np.sin(heading), 0.0])
+            up = np.array([0.0, 0.0, 1.0])
+            left = np.cross(up, fwd)
+            R_wb = np.stack([left, up, fwd], axis=1)
+            bob = 0.015 * spec.size * np.cos(2 * (2 * np.pi * 0.9 * t + spec.phase)) if spec.motion == "walk" else 0.0
+            root_w = np.array([xy[0], xy[1], pelvis_height * spec.size + bob - 0.01 * spec.size])
+            dof[0:3] = R_wc @ root_w + t_wc
+            base = Rotation.from_matrix(R_wc @ R_wb).as_quat()
+            jp, jr = skel.forward_kinematics(dof, spec.size, base)
+            kp3 = skel.site_positions(jp, jr, spec.size, sites)
+            if np.any(kp3[:, 2] < 0.2):
+                continue  # behind or at the camera
+            px = cam.project(kp3, distort=True)
+            if noise_px > 0:
+                px = px + rng.normal(0.0, noise_px, px.shape)
+            inside = cam.in_image(px)
+            if not inside.any():
+                continue
+            conf = np.where(inside, rng.uniform(0.75, 1.0, K) if noise_px > 0 else 0.95, 0.0)
+            truth[pid] = jp
+            if inside.all():
+                full.add(pid)
+            kps.append(px)
+            confs.append(conf)
+            ids.append(pid)
+        order = rng.permutation(len(ids)) if shuffle else np.arange(len(ids))
+        if ids:
+            det = Detections(np.stack(kps)[order], np.stack(confs)[order], layout, index=f)
+        else:
+            det = Detections.empty(K, layout, index=f)
+        scene.frames.append(det)
+        scene.truth_ids.append([ids[i] for i in order])
+        scene.truth_joints.append(truth)
+        scene.fully_visible.append(full)
+    return scene

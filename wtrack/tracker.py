@@ -1,0 +1,404 @@
+"""The multi-person tracker: counting, association, spawn/delete, and one batched solve per frame (paper §4).
+
+Per frame:
+1. sanitise the candidates (non-finite or off-image keypoints become missing; tiny candidates are dropped) and
+   remove the lens distortion;
+2. predict every live track at constant velocity, and project the prediction (one FK + projection launch);
+3. associate tracks and candidates by Eq. 4 with the Hungarian method and a gate;
+4. spawn a track for each unmatched candidate with score ≥ α and a visible torso: size, personalised skeleton,
+   root by Eq. 2–3, facing;
+5. solve Eq. 1 for all matched and new tracks in one launch (fixed iterations), warm-started at the prediction;
+6. age unmatched tracks and delete those past ``max_age``.
+
+Slot arrays have a fixed capacity on the Warp device; spawning and deleting flip a slot's use, and a full tracker
+doubles its capacity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .association import associate, association_cost
+from .camera import Camera
+from .config import Solver, TrackerConfig
+from .init import LayoutRoles, facing_bases, group_mean, root_from_torso, size_from_ground
+from .kernels import SolveParams, forward_kinematics, project_keypoints, solve_gradient_ascent, solve_lm
+from .kernels.types import data_arrays
+from .skeleton import Skeleton, load_skeleton
+from .slots import allocate, build_model, person_offsets
+from .types import Detections, PersonState, TrackStatus
+
+
+class Tracker:
+    """Tracks every articulated object (person) seen by one camera.
+
+    Args:
+        camera: the camera; its extrinsics, when given, enable ground-plane sizing and world-frame output.
+        config: tracker settings (defaults, or ``TrackerConfig.paper()``).
+        skeleton: a Skeleton, a skeleton file path or a shipped name; the default human skeleton when None.
+        layout: the keypoint layout of the detections (``coco17``, ``body25``, ``halpe26``, ``coco18``, ...).
+        device: Warp device (``"cpu"``, ``"cuda"``, ``"cuda:0"``); Warp's default when None.
+    """
+
+    def __init__(
+        self,
+        camera: Camera,
+        config: TrackerConfig | None = None,
+        *,
+        skeleton: Skeleton | str | None = None,
+        layout: str = "coco17",
+        device: str | None = None,
+    ) -> None:
+        if not isinstance(camera, Camera):
+            raise TypeError(f"camera must be a wtrack.Camera, got {type(camera).__name__}")
+        self.camera = camera
+        self.config = config or TrackerConfig()
+        self.skeleton = skeleton if isinstance(skeleton, Skeleton) else load_skeleton(skeleton)
+        self.layout = layout
+        self.kp_sites = self.skeleton.layout_sites(layout)
+        self.K = len(self.kp_sites)
+        self.device = wp.get_device(device)
+        self.roles = LayoutRoles.build(self.skeleton, layout)
+        self.model = build_model(
+            self.skeleton, layout, smooth_translation_scale=self.config.smooth_translation_scale, device=self.device
+        )
+        self.params = SolveParams(
+            iterations=self.config.iterations,
+            w_limit=self.config.w_limit,
+            w_pose=self.config.w_pose,
+            lm_lambda=self.config.lm_lambda,
+            step=self.config.gradient_step,
+        )
+        self._solve = solve_lm if self.config.solver == Solver.LM else solve_gradient_ascent
+        self._allocate(self.config.capacity)
+        self.reset()
+
+    # ---- slots -----------------------------------------------------------------------------------------------
+    def _allocate(self, capacity: int) -> None:
+        D, J = self.skeleton.dof_count, self.skeleton.joint_count
+        self.data = allocate(self.model, capacity, device=self.device)
+        self.data.camera.assign(np.tile(self.camera.intrinsics.astype(np.float32), (capacity, 1)))
+        self.capacity = capacity
+        self.slot_id = np.full(capacity, -1, dtype=np.int64)
+        self.slot_age = np.zeros(capacity, dtype=np.int64)
+        self.slot_tsu = np.zeros(capacity, dtype=np.int64)
+        self.slot_size = np.zeros(capacity)
+        self.slot_size_samples: list[list[float]] = [[] for _ in range(capacity)]
+        self.slot_fixed_size = np.zeros(capacity, dtype=bool)
+        self.slot_hist1 = np.zeros((capacity, D))
+        self.slot_hist2 = np.zeros((capacity, D))
+        self.slot_hist_n = np.zeros(capacity, dtype=np.int64)
+        self.slot_base = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (capacity, 1))
+        self.slot_bone = np.zeros((capacity, J, 3))
+        self.slot_kpoff = np.zeros((capacity, self.K, 3))
+
+    def _grow(self, needed: int) -> None:
+        """Double the capacity until ``needed`` slots fit, keeping every live track's state."""
+        new_cap = self.capacity
+        while new_cap < needed:
+            new_cap *= 2
+        old = {k: v.numpy() for k, v in data_arrays(self.data).items()}
+        host = {
+            k: getattr(self, k)
+            for k in (
+                "slot_id",
+                "slot_age",
+                "slot_tsu",
+                "slot_size",
+                "slot_fixed_size",
+                "slot_hist1",
+                "slot_hist2",
+                "slot_hist_n",
+                "slot_base",
+                "slot_bone",
+                "slot_kpoff",
+            )
+        }
+        samples = self.slot_size_samples
+        cap = self.capacity
+        self._allocate(new_cap)
+        for name, arr in data_arrays(self.data).items():
+            full = arr.numpy()
+            full[:cap] = old[name]
+            arr.assign(full)
+        for k, v in host.items():
+            getattr(self, k)[:cap] = v
+        self.slot_size_samples[:cap] = samples
+
+    def reset(self) -> None:
+        """Forget every track (ids keep counting up: an id is never reused by this tracker)."""
+        self.slot_id[:] = -1
+        self.slot_hist_n[:] = 0
+        self.frame = 0
+        if not hasattr(self, "_next_id"):
+            self._next_id = 0
+
+    @property
+    def track_count(self) -> int:
+        return int(np.sum(self.slot_id >= 0))
+
+    # ---- per-frame input -------------------------------------------------------------------------------------
+    def _prepare(self, det: Detections) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Sanitised, undistorted candidates: (px [M,K,2], conf [M,K], score [M], extent_px [M], source index [M])."""
+        if not isinstance(det, Detections):
+            raise TypeError(f"update() takes wtrack.Detections, got {type(det).__name__}")
+        if det.layout != self.layout:
+            raise ValueError(f"detections are in layout '{det.layout}' but this tracker expects '{self.layout}'")
+        if det.keypoints.shape[1] != self.K and len(det):
+            raise ValueError(f"layout '{self.layout}' has {self.K} keypoints, detections have {det.keypoints.shape[1]}")
+        px = det.keypoints.reshape(-1, self.K, 2).copy()
+        conf = det.confidence.reshape(-1, self.K).copy()
+        bad = ~np.all(np.isfinite(px), axis=-1) | ~np.isfinite(conf)
+        conf = np.clip(np.where(bad, 0.0, conf), 0.0, 1.0)
+        px = np.where(bad[..., None], 0.0, px)
+        conf = np.where(self.camera.in_image(px), conf, 0.0)
+        px = self.camera.undistort(px)
+        vis = conf >= self.config.keypoint_threshold
+        lo = np.where(vis[..., None], px, np.inf).min(1)
+        hi = np.where(vis[..., None], px, -np.inf).max(1)
+        extent = np.where(vis.sum(1) >= 2, np.max(hi - lo, axis=1), 0.0)
+        if det.score is not None:
+            score = np.clip(np.nan_to_num(det.score, nan=0.0), 0.0, 1.0)
+        else:
+            score = conf.mean(1) if self.K else np.zeros(len(conf))
+        keep = extent >= self.config.min_person_px
+        src = np.nonzero(keep)[0]
+        return px[keep], conf[keep], score[keep], extent[keep], src
+
+    # ---- the frame -------------------------------------------------------------------------------------------
+    def update(self, detections: Detections) -> list[PersonState]:
+        """Track one frame. Returns the state of every live track (new, tracked and lost)."""
+        cfg = self.config
+        px, conf, score, extent, src = self._prepare(detections)
+        sizes_given = detections.size[src] if detections.size is not None else None
+        M = len(px)
+        live = np.nonzero(self.slot_id >= 0)[0]
+        pred = self._predict()
+
+        matches: list[tuple[int, int]] = []
+        unmatched_det = list(range(M))
+        pred_px = None
+        if len(live):
+            self._upload_common(pred, live)
+            forward_kinematics(self.model, self.data, dof=self.data.dof_pred)
+            project_keypoints(self.model, self.data)
+            pred_px = self.data.kp_px.numpy()
+            root_z = np.maximum(pred[live, 2], 0.1)
+            track_px = self.camera.focal * self.slot_size[live] / root_z
+            cost = association_cost(pred_px[live], track_px, px, conf)
+            pairs, unmatched_det, _ = associate(cost, cfg.gate)
+            # A matched candidate with a very low score counts as a miss (paper §4.3).
+            matches = [(int(live[t]), m) for t, m in pairs if score[m] >= cfg.min_track_score]
+            unmatched_det = sorted(set(unmatched_det) | {m for t, m in pairs if score[m] < cfg.min_track_score})
+
+        new_slots = self._spawn(px, conf, score, unmatched_det, sizes_given)
+        if new_slots:
+            pred = self._predict()  # the spawn may have grown the slot arrays
+
+        solve = np.zeros(self.capacity, dtype=bool)
+        det_of_slot = np.full(self.capacity, -1, dtype=np.int64)
+        for s, m in matches:
+            solve[s] = True
+            det_of_slot[s] = m
+        for s, m in new_slots:
+            solve[s] = True
+            det_of_slot[s] = m
+
+        # Inputs of the batched solve.
+        obs = np.zeros((self.capacity, self.K, 2))
+        w = np.zeros((self.capacity, self.K))
+        sigma = np.full(self.capacity, 10.0)
+        solved = np.nonzero(solve)[0]
+        if len(solved):
+            m_idx = det_of_slot[solved]
+            obs[solved] = px[m_idx]
+            w[solved] = conf[m_idx]
+            sigma[solved] = np.maximum(cfg.sigma_fraction * extent[m_idx], 1.0)
+        is_new = np.zeros(self.capacity, dtype=bool)
+        for s, _ in new_slots:
+            is_new[s] = True
+        sigma_start = np.where(is_new, sigma * cfg.sigma_anneal_new, sigma)
+        smooth = np.where(self.slot_hist_n >= 1, cfg.w_smooth, 0.0)
+        start = np.where(is_new[:, None], self.slot_hist1, pred)  # new tracks: their initial pose
+        pred_for_prior = np.where(is_new[:, None], self.slot_hist1, pred)
+
+        d = self.data
+        d.obs_px.assign(obs.astype(np.float32))
+        d.obs_w.assign(w.astype(np.float32))
+        d.sigma.assign(sigma.astype(np.float32))
+        d.sigma_start.assign(sigma_start.astype(np.float32))
+        d.smooth_w.assign(smooth.astype(np.float32))
+        d.dof.assign(start.astype(np.float32))
+        d.dof_pred.assign(pred_for_prior.astype(np.float32))
+        d.bone_offset.assign(self.slot_bone.astype(np.float32))
+        d.kp_offset.assign(self.slot_kpoff.astype(np.float32))
+        d.root_base.assign(self.slot_base.astype(np.float32))
+        d.active.assign(solve.astype(np.int32))
+        if len(solved):
+            self._solve(self.model, d, self.params)
+        dof = d.dof.numpy().astype(np.float64)
+        joints = d.joint_pos.numpy().astype(np.float64)
+        kp = d.kp_px.numpy().astype(np.float64)
+        energy = d.energy.numpy().astype(np.float64)
+
+        # Lifecycle and history.
+        lost = (self.slot_id >= 0) & ~solve
+        self.slot_hist2 = np.where(solve[:, None] | lost[:, None], self.slot_hist1, self.slot_hist2)
+        self.slot_hist1 = np.where(solve[:, None], dof, np.where(lost[:, None], pred, self.slot_hist1))
+        self.slot_hist_n = np.where(solve, self.slot_hist_n + 1, self.slot_hist_n)
+        self.slot_tsu = np.where(solve, 0, np.where(lost, self.slot_tsu + 1, self.slot_tsu))
+        self.slot_age = np.where(self.slot_id >= 0, self.slot_age + 1, self.slot_age)
+        dead = lost & (self.slot_tsu > cfg.max_age)
+        self.slot_id[dead] = -1
+        self._refine_sizes(px, conf, matches)
+
+        out = []
+        for s in np.nonzero(self.slot_id >= 0)[0]:
+            if solve[s]:
+                jc = joints[s]
+                kps = kp[s]
+                m = det_of_slot[s]
+                res = np.linalg.norm(kps - obs[s], axis=1)
+                res[w[s] <= 0] = np.nan
+                wsum = w[s].sum()
+                confidence = float(np.clip(energy[s] / wsum, 0.0, 1.0)) if wsum > 0 else 0.0
+                status = TrackStatus.NEW if is_new[s] else TrackStatus.TRACKED
+                det_index = int(src[m])
+            else:
+                jc = joints[s] if pred_px is not None else np.zeros((self.skeleton.joint_count, 3))
+                kps = pred_px[s] if pred_px is not None else np.zeros((self.K, 2))
+                res = np.full(self.K, np.nan)
+                confidence = 0.0
+                status = TrackStatus.LOST
+                det_index = -1
+            out.append(
+                PersonState(
+                    id=int(self.slot_id[s]),
+                    status=status,
+                    size=float(self.slot_size[s]),
+                    dof=self.slot_hist1[s].copy(),
+                    joints_cam=jc.copy(),
+                    joints_world=self.camera.cam_to_world(jc) if self.camera.has_extrinsics else None,
+                    keypoints_2d=kps.copy(),
+                    residuals=res,
+                    confidence=confidence,
+                    age=int(self.slot_age[s]),
+                    time_since_update=int(self.slot_tsu[s]),
+                    detection=det_index,
+                    root_base=self.slot_base[s].copy(),
+                )
+            )
+        out.sort(key=lambda p: p.id)
+        self.frame += 1
+        return out
+
+    def _predict(self) -> np.ndarray:
+        """Constant-velocity prediction of every slot's pose, [capacity, D]; a lost track's velocity decays."""
+        vel = np.where((self.slot_hist_n >= 2)[:, None], self.slot_hist1 - self.slot_hist2, 0.0)
+        decay = np.where(self.slot_tsu > 0, self.config.lost_velocity_decay, self.config.velocity_damping)
+        return self.slot_hist1 + vel * decay[:, None]
+
+    def _upload_common(self, pred: np.ndarray, live: np.ndarray) -> None:
+        """Inputs the prediction's FK + projection needs: slot geometry and the predicted pose of live slots."""
+        d = self.data
+        active = np.zeros(self.capacity, dtype=np.int32)
+        active[live] = 1
+        d.bone_offset.assign(self.slot_bone.astype(np.float32))
+        d.kp_offset.assign(self.slot_kpoff.astype(np.float32))
+        d.root_base.assign(self.slot_base.astype(np.float32))
+        d.dof_pred.assign(pred.astype(np.float32))
+        d.active.assign(active)
+
+    # ---- spawning and sizing ---------------------------------------------------------------------------------
+    def _spawn(self, px, conf, score, candidates, sizes_given) -> list[tuple[int, int]]:
+        """Create tracks for unmatched candidates with score ≥ α and a visible torso. Returns (slot, candidate)."""
+        cfg = self.config
+        if not candidates:
+            return []
+        cand = np.array(candidates, dtype=np.int64)
+        vis_w = np.where(conf >= cfg.keypoint_threshold, conf, 0.0)
+        _, up_ok = group_mean(px[cand], vis_w[cand], self.roles.upper)
+        _, lo_ok = group_mean(px[cand], vis_w[cand], self.roles.lower)
+        _, root_ok = group_mean(px[cand], vis_w[cand], self.roles.root)
+        ok = (score[cand] >= cfg.alpha) & up_ok & lo_ok & root_ok
+        cand = cand[ok]
+        if len(cand) == 0:
+            return []
+        cpx, cw = px[cand], vis_w[cand]
+        skel = self.skeleton
+        prior = float(cfg.size) if cfg.size is not None else skel.size_default
+        size = np.full(len(cand), prior)
+        fixed = np.zeros(len(cand), dtype=bool)
+        if cfg.adapt_size:
+            if sizes_given is not None:
+                given = sizes_given[cand]
+                use = np.isfinite(given) & (given > 0)
+                size = np.where(use, given, size)
+                fixed |= use
+            if cfg.size is not None:
+                fixed[:] = True
+            ground = size_from_ground(self.camera, cpx, cw, self.roles, prior, (skel.size_min, skel.size_max))
+            use = ~fixed & np.isfinite(ground)
+            size = np.where(use, ground, size)
+        else:
+            size[:] = skel.size_default
+            fixed[:] = True
+        if cfg.localize_root:
+            root = root_from_torso(self.camera, cpx, cw, self.roles, size, cfg.depth_fraction)
+            base = facing_bases(self.camera, root, cpx, cw, self.roles, size)
+        else:
+            # The paper's ablation: the zero pose, i.e. the root at the camera centre, facing it.
+            root = np.zeros((len(cand), 3))
+            base = facing_bases(self.camera, np.array([[0.0, 0.0, 1.0]] * len(cand)), cpx, 0 * cw, self.roles, size)
+
+        free = np.nonzero(self.slot_id < 0)[0]
+        if len(free) < len(cand):
+            self._grow(self.capacity + len(cand) - len(free))
+            free = np.nonzero(self.slot_id < 0)[0]
+        out = []
+        for i, m in enumerate(cand):
+            s = int(free[i])
+            self.slot_id[s] = self._next_id
+            self._next_id += 1
+            self.slot_age[s] = 0
+            self.slot_tsu[s] = 0
+            self.slot_hist_n[s] = 0
+            self.slot_fixed_size[s] = fixed[i]
+            self.slot_size_samples[s] = [] if fixed[i] or not np.isfinite(size[i]) else [float(size[i])]
+            self._set_size(s, float(size[i]))
+            init = np.zeros(skel.dof_count)
+            init[0:3] = root[i]
+            self.slot_hist1[s] = init
+            self.slot_hist2[s] = init
+            self.slot_base[s] = base[i]
+            out.append((s, int(m)))
+        return out
+
+    def _set_size(self, s: int, size: float) -> None:
+        bones, kps = person_offsets(self.skeleton, self.layout, size)
+        self.slot_size[s] = size
+        self.slot_bone[s] = bones
+        self.slot_kpoff[s] = kps
+
+    def _refine_sizes(self, px, conf, matches) -> None:
+        """Median of the ground-plane size over a track's first ``size_frames`` frames (paper §4.1, made robust)."""
+        cfg = self.config
+        if not (cfg.adapt_size and self.camera.has_extrinsics and matches):
+            return
+        slots = np.array([s for s, _ in matches if not self.slot_fixed_size[s] and self.slot_age[s] < cfg.size_frames])
+        if len(slots) == 0:
+            return
+        m_of = dict(matches)
+        m_idx = np.array([m_of[s] for s in slots])
+        vis_w = np.where(conf >= cfg.keypoint_threshold, conf, 0.0)
+        skel = self.skeleton
+        est = size_from_ground(
+            self.camera, px[m_idx], vis_w[m_idx], self.roles, skel.size_default, (skel.size_min, skel.size_max)
+        )
+        for s, e in zip(slots, est, strict=True):
+            if np.isfinite(e):
+                self.slot_size_samples[s].append(float(e))
+                med = float(np.median(self.slot_size_samples[s]))
+                if abs(med - self.slot_size[s]) > 0.003 * self.slot_size[s]:
+                    self._set_size(int(s), med)

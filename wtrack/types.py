@@ -1,0 +1,112 @@
+"""The tracker's public data types: per-frame detections in, per-person states out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+
+class TrackStatus(str, Enum):
+    """Lifecycle of a track: ``new`` on its first frame, ``tracked`` while matched, ``lost`` while unmatched."""
+
+    NEW = "new"
+    TRACKED = "tracked"
+    LOST = "lost"
+
+
+@dataclass
+class Detections:
+    """2D keypoint candidates of one frame, in any order (the order and count change from frame to frame).
+
+    Attributes:
+        keypoints: pixel coordinates (x right, y down) of each candidate's keypoints, shape [N, K, 2].
+        confidence: detector confidence per keypoint in [0, 1], 0 for missing, shape [N, K].
+        layout: the keypoint layout name (``coco17``, ``body25``, ``halpe26``, ``coco18``, or an object layout).
+        score: optional per-candidate score in [0, 1], shape [N]; the mean keypoint confidence when absent.
+        size: optional per-candidate object size [m] (a human's height) given by the caller, shape [N].
+        index: the input's frame number (0-based), carried to the output.
+    """
+
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    layout: str = "coco17"
+    score: np.ndarray | None = None
+    size: np.ndarray | None = None
+    index: int | None = None
+
+    def __post_init__(self) -> None:
+        kp = np.asarray(self.keypoints, dtype=np.float64)
+        if kp.size == 0:
+            kp = kp.reshape(0, kp.shape[1] if kp.ndim == 3 else 0, 2)
+        if kp.ndim != 3 or kp.shape[2] != 2:
+            raise ValueError(f"keypoints must have shape [N, K, 2], got {kp.shape}")
+        conf = np.asarray(self.confidence, dtype=np.float64)
+        if conf.size == 0 and kp.shape[0] == 0:
+            conf = conf.reshape(0, kp.shape[1])
+        if conf.shape != kp.shape[:2]:
+            raise ValueError(f"confidence must have shape {kp.shape[:2]} (N, K), got {conf.shape}")
+        self.keypoints, self.confidence = kp, conf
+        for name in ("score", "size"):
+            v = getattr(self, name)
+            if v is not None:
+                v = np.asarray(v, dtype=np.float64).reshape(-1)
+                if v.shape != (kp.shape[0],):
+                    raise ValueError(f"{name} must have shape [{kp.shape[0]}], got {v.shape}")
+                setattr(self, name, v)
+
+    @classmethod
+    def from_array(cls, array: np.ndarray, layout: str = "coco17", **kw) -> Detections:
+        """From an array of shape [N, K, 3] holding (x, y, confidence)."""
+        a = np.asarray(array, dtype=np.float64)
+        if a.ndim != 3 or a.shape[2] != 3:
+            raise ValueError(f"expected shape [N, K, 3] of (x, y, confidence), got {a.shape}")
+        return cls(a[..., :2], a[..., 2], layout, **kw)
+
+    @classmethod
+    def empty(cls, keypoint_count: int, layout: str = "coco17", index: int | None = None) -> Detections:
+        return cls(np.zeros((0, keypoint_count, 2)), np.zeros((0, keypoint_count)), layout, index=index)
+
+    def __len__(self) -> int:
+        return self.keypoints.shape[0]
+
+
+@dataclass
+class PersonState:
+    """One track's state after a frame.
+
+    Attributes:
+        id: track id, unique per Tracker and never reused.
+        status: new / tracked / lost.
+        size: the object's size [m] (height for a human) of the personalised skeleton.
+        dof: pose parameters, shape [D]: root translation [m] (camera frame), then rotations [rad].
+        joints_cam: joint positions in the camera frame [m], shape [J, 3].
+        joints_world: joint positions in the world frame [m] (Z up) when the camera has extrinsics, else None.
+        keypoints_2d: reprojected keypoints of the layout [px] (distortion-free image), shape [K, 2].
+        residuals: reprojection error per keypoint [px], NaN where the keypoint was not observed, shape [K].
+        confidence: fraction of the detection's confidence explained by the fit, E_FIT / Σw, in [0, 1].
+        age: frames since the track was created.
+        time_since_update: frames since it was last matched to a detection (0 when matched this frame).
+        detection: index of the matched candidate in this frame's Detections, -1 when none.
+        root_base: rotation from the body frame to the camera frame, quaternion (x, y, z, w), shape [4].
+    """
+
+    id: int
+    status: TrackStatus
+    size: float
+    dof: np.ndarray
+    joints_cam: np.ndarray
+    joints_world: np.ndarray | None
+    keypoints_2d: np.ndarray
+    residuals: np.ndarray
+    confidence: float
+    age: int
+    time_since_update: int
+    detection: int = -1
+    root_base: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+
+    @property
+    def height(self) -> float:
+        """Alias of ``size`` for human skeletons [m]."""
+        return self.size
