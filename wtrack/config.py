@@ -96,7 +96,8 @@ class TrackerConfig:
         """The paper's settings: α = 0.5, w_L = 0.1, w_A = 0.05, gradient ascent, delete at once, torso 0.3·H."""
         base = cls(
             solver=Solver.GRADIENT,
-            iterations=40,
+            iterations=100,
+            gradient_step=0.25,
             w_limit=0.1,
             w_smooth=0.05,
             w_pose=0.0,

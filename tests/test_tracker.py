@@ -1,0 +1,248 @@
+"""The tracker on synthetic scenes made from the skeleton itself (paper §4; issue: fully automatic tracker)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wtrack import Camera, Detections, Tracker, TrackerConfig, TrackStatus
+from wtrack.synth import EVAL_JOINTS, PersonSpec, default_camera, make_scene
+
+ROOT_REL_TOL_MM = 10.0
+ROOT_DEPTH_TOL = 0.02
+
+
+def _with_sizes(scene, det, f):
+    sizes = np.array([scene.persons[i].size for i in scene.truth_ids[f]])
+    return Detections(det.keypoints, det.confidence, det.layout, size=sizes, index=det.index)
+
+
+def _run(scene, cfg, give_sizes=False):
+    """Track the scene; returns per-frame {truth id: state} and the tracker."""
+    tr = Tracker(scene.camera, cfg, layout=scene.layout)
+    out = []
+    for f, det in enumerate(scene.frames):
+        states = tr.update(_with_sizes(scene, det, f) if give_sizes else det)
+        out.append({scene.truth_ids[f][s.detection]: s for s in states if s.detection >= 0})
+    return out, tr
+
+
+def _errors(scene, result):
+    ji = [scene.skeleton.joint_index(n) for n in EVAL_JOINTS]
+    rel, root, absolute = {}, {}, {}
+    for f, frame in enumerate(result):
+        for pid, s in frame.items():
+            gt = scene.truth_joints[f][pid]
+            est = s.joints_cam
+            rel.setdefault(pid, []).append(np.linalg.norm((est[ji] - est[0]) - (gt[ji] - gt[0]), axis=1).mean())
+            root.setdefault(pid, []).append(np.linalg.norm(est[0] - gt[0]) / gt[0, 2])
+            absolute.setdefault(pid, []).append(np.linalg.norm(est[ji] - gt[ji], axis=1).mean())
+    return rel, root, absolute
+
+
+def test_zero_noise_recovers_joints_and_root():
+    """At zero noise the solve recovers root-relative joints within 10 mm and the root within 2% of its depth."""
+    persons = [
+        PersonSpec(1.62, (-2.0, 5.0), (2.0, 5.2), motion="walk"),
+        PersonSpec(1.78, (0.6, 4.0), (0.6, 4.0), motion="stand", facing=-np.pi / 2),
+        PersonSpec(1.70, (1.8, 7.0), (-1.8, 7.0), motion="walk", phase=2.0),
+    ]
+    scene = make_scene(persons, 40, layout="body25", seed=3)
+    # The temporal and pose priors trade bias for variance; with exact input they only add bias, so they are off.
+    result, _ = _run(scene, TrackerConfig(w_smooth=0.0, w_pose=0.0), give_sizes=True)
+    rel, root, _ = _errors(scene, result)
+    assert set(rel) == {0, 1, 2}
+    for pid in rel:
+        assert np.mean(rel[pid]) * 1e3 <= ROOT_REL_TOL_MM, (pid, np.mean(rel[pid]) * 1e3)
+        assert np.max(root[pid]) <= ROOT_DEPTH_TOL, (pid, np.max(root[pid]))
+
+
+@pytest.mark.parametrize("noise_px", [0.0, 2.0])
+def test_three_people_crossing_keep_their_ids(noise_px):
+    """Three people crossing in front of each other keep one id each, with and without noise."""
+    persons = [
+        PersonSpec(1.65, (-2.2, 4.5), (2.2, 4.5), motion="walk"),
+        PersonSpec(1.80, (2.2, 5.5), (-2.2, 5.5), motion="walk", phase=1.0),
+        PersonSpec(1.72, (-2.0, 6.5), (2.0, 5.0), motion="walk", phase=2.0),
+    ]
+    scene = make_scene(persons, 60, layout="body25", noise_px=noise_px, seed=4)
+    result, tr = _run(scene, TrackerConfig())
+    ids_of = {}
+    for frame in result:
+        for pid, s in frame.items():
+            ids_of.setdefault(pid, set()).add(s.id)
+    assert {pid: len(v) for pid, v in ids_of.items()} == {0: 1, 1: 1, 2: 1}
+    assert len(set().union(*ids_of.values())) == 3
+    assert tr._next_id == 3  # no spurious track was ever created
+
+
+def test_entering_person_gets_an_id_within_three_frames():
+    """A person walking into view gets a new id within 3 frames of being fully visible."""
+    persons = [
+        PersonSpec(1.70, (0.0, 5.0), (0.0, 5.0), motion="stand", facing=-np.pi / 2),
+        PersonSpec(1.75, (-5.5, 6.0), (0.5, 6.0), motion="walk", first=5),
+    ]
+    scene = make_scene(persons, 70, layout="body25", noise_px=1.0, seed=5)
+    first_full = next(f for f, full in enumerate(scene.fully_visible) if 1 in full)
+    result, _ = _run(scene, TrackerConfig())
+    got = next(f for f, frame in enumerate(result) if 1 in frame)
+    assert got - first_full <= 3
+    assert result[got][1].status == TrackStatus.NEW
+    assert result[got][1].id != result[got][0].id
+
+
+@pytest.mark.parametrize("max_age", [0, 3])
+def test_leaving_person_is_deleted_within_max_age_plus_one(max_age):
+    """A person who leaves (stops being detected) is gone from the output within max_age + 1 frames."""
+    persons = [
+        PersonSpec(1.70, (0.0, 5.0), (0.0, 5.0), motion="stand", facing=-np.pi / 2),
+        PersonSpec(1.75, (-1.5, 4.5), (-1.5, 4.5), motion="stand", facing=-np.pi / 2, last=20),
+    ]
+    scene = make_scene(persons, 35, layout="body25", noise_px=1.0, seed=6)
+    tr = Tracker(scene.camera, TrackerConfig(max_age=max_age), layout="body25")
+    alive_until = None
+    track_id = None
+    for f, det in enumerate(scene.frames):
+        states = tr.update(det)
+        if f == 20:
+            track_id = next(s.id for s in states if s.detection >= 0 and scene.truth_ids[f][s.detection] == 1)
+        if track_id is not None and any(s.id == track_id for s in states):
+            alive_until = f
+            lost = [s for s in states if s.id == track_id][0]
+            if f > 20:
+                assert lost.status == TrackStatus.LOST
+    assert alive_until is not None
+    assert alive_until - 20 <= max_age + 1
+    assert alive_until - 20 == max_age  # kept exactly max_age frames, then deleted
+
+
+def test_paper_preset_shows_the_ablations():
+    """Paper preset: the unscaled default skeleton is clearly worse; without root localisation the fit fails."""
+    persons = [
+        PersonSpec(1.52, (-2.0, 5.0), (2.0, 5.5), motion="walk"),
+        PersonSpec(1.95, (2.0, 6.5), (-2.0, 6.0), motion="walk", phase=1.0),
+    ]
+    scene = make_scene(persons, 40, layout="body25", noise_px=1.0, seed=2)
+
+    def mpjpe(cfg):
+        result, _ = _run(scene, cfg)
+        _, _, absolute = _errors(scene, result)
+        conf = [s.confidence for frame in result for s in frame.values()]
+        return np.mean([e for v in absolute.values() for e in v]), np.mean(conf)
+
+    full, conf_full = mpjpe(TrackerConfig.paper())
+    unscaled, _ = mpjpe(TrackerConfig.paper(adapt_size=False))
+    no_loc, conf_no_loc = mpjpe(TrackerConfig.paper(localize_root=False))
+    assert conf_full > 0.9
+    assert unscaled > 1.5 * full
+    assert no_loc > 5 * full and conf_no_loc < 0.1
+
+
+def _fresh_tracker():
+    return Tracker(default_camera(), TrackerConfig(), layout="coco17")
+
+
+def _good_detection(rng=None):
+    persons = [PersonSpec(1.7, (0.0, 5.0), (0.0, 5.0), motion="stand", facing=-np.pi / 2)]
+    return make_scene(persons, 1, layout="coco17").frames[0]
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["empty", "low_confidence", "nan", "inf", "outside_image", "zero_size", "negative_confidence"],
+)
+def test_bad_frames_neither_crash_nor_spawn(case):
+    """Degenerate frames produce no track and leave the tracker usable."""
+    tr = _fresh_tracker()
+    good = _good_detection()
+    kp, conf = good.keypoints.copy(), good.confidence.copy()
+    if case == "empty":
+        det = Detections.empty(17, "coco17")
+    elif case == "low_confidence":
+        det = Detections(kp, conf * 0.3, "coco17")
+    elif case == "nan":
+        kp[:] = np.nan
+        det = Detections(kp, conf, "coco17")
+    elif case == "inf":
+        kp[..., 0] = np.inf
+        det = Detections(kp, conf, "coco17")
+    elif case == "outside_image":
+        det = Detections(kp + 5000.0, conf, "coco17")
+    elif case == "zero_size":
+        det = Detections(np.full_like(kp, 300.0), conf, "coco17")
+    else:
+        det = Detections(kp, -conf, "coco17")
+    for _ in range(3):
+        assert tr.update(det) == []
+    assert tr.track_count == 0
+    states = tr.update(good)
+    assert len(states) == 1 and states[0].status == TrackStatus.NEW
+    assert np.all(np.isfinite(states[0].joints_cam))
+
+
+def test_nan_keypoints_inside_a_tracked_person_are_ignored():
+    """A few NaN keypoints in a tracked person's detection are treated as missing, not propagated."""
+    tr = _fresh_tracker()
+    good = _good_detection()
+    tr.update(good)
+    kp = good.keypoints.copy()
+    kp[0, [9, 10]] = np.nan
+    states = tr.update(Detections(kp, good.confidence, "coco17"))
+    assert len(states) == 1 and states[0].status == TrackStatus.TRACKED
+    assert np.all(np.isfinite(states[0].joints_cam))
+    assert np.isnan(states[0].residuals[9]) and np.isnan(states[0].residuals[10])
+
+
+def test_wrong_layout_or_keypoint_count_is_a_clear_error():
+    """Detections of another layout or keypoint count raise ValueError naming both."""
+    tr = _fresh_tracker()
+    with pytest.raises(ValueError, match="layout 'body25'.*expects 'coco17'"):
+        tr.update(Detections(np.zeros((1, 25, 2)), np.ones((1, 25)), "body25"))
+    with pytest.raises(ValueError, match="17 keypoints.*25"):
+        tr.update(Detections(np.zeros((1, 25, 2)), np.ones((1, 25)), "coco17"))
+
+
+def test_ids_are_unique_and_never_reused_and_capacity_grows():
+    """More people than slots grow the capacity; ids stay unique across deletions and reset()."""
+    persons = [PersonSpec(1.7, (x, 6.0), (x, 6.0), motion="stand", facing=-np.pi / 2) for x in np.linspace(-2.5, 2.5, 6)]
+    scene = make_scene(persons, 3, layout="coco17", seed=7)
+    tr = Tracker(scene.camera, TrackerConfig(capacity=2, max_age=0), layout="coco17")
+    states = tr.update(scene.frames[0])
+    assert len(states) == 6 and tr.capacity >= 6
+    first_ids = {s.id for s in states}
+    states = tr.update(scene.frames[1])
+    assert {s.id for s in states} == first_ids
+    tr.update(Detections.empty(17, "coco17"))
+    assert tr.track_count == 0
+    tr.reset()
+    states = tr.update(scene.frames[2])
+    assert not first_ids & {s.id for s in states}
+
+
+def test_world_frame_output_with_extrinsics():
+    """With extrinsics, joints_world is R^T (x_cam - t), and the feet stand near the floor."""
+    scene = make_scene([PersonSpec(1.7, (0.0, 5.0), (0.0, 5.0), motion="stand", facing=-np.pi / 2)], 3, layout="body25")
+    tr = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    for det in scene.frames:
+        s = tr.update(det)[0]
+    np.testing.assert_allclose(s.joints_world, scene.camera.cam_to_world(s.joints_cam))
+    toe = scene.skeleton.joint_index("l_toe_end")
+    assert abs(s.joints_world[toe, 2]) < 0.05
+    no_ext = Tracker(Camera.from_fov(1280, 720), TrackerConfig(), layout="body25")
+    assert no_ext.update(scene.frames[0])[0].joints_world is None
+
+
+def test_lens_distortion_is_removed_before_fitting():
+    """With a distorted camera, fitting the undistorted keypoints gives the same accuracy as a pinhole camera."""
+    base = default_camera()
+    distorted = Camera(base.fx, base.fy, base.cx, base.cy, base.width, base.height,
+                       dist=[-0.25, 0.08, 0.001, -0.001, 0.0], R=base.R, t=base.t)  # fmt: skip
+    persons = [PersonSpec(1.7, (-2.0, 4.5), (2.0, 4.8), motion="walk")]
+    errs = {}
+    for name, cam in (("pinhole", base), ("distorted", distorted)):
+        scene = make_scene(persons, 20, camera=cam, layout="body25", seed=8)
+        result, _ = _run(scene, TrackerConfig(w_smooth=0.0, w_pose=0.0), give_sizes=True)
+        rel, _, _ = _errors(scene, result)
+        errs[name] = np.mean(rel[0]) * 1e3
+    assert errs["distorted"] <= ROOT_REL_TOL_MM
+    assert abs(errs["distorted"] - errs["pinhole"]) < 2.0
