@@ -204,7 +204,9 @@ def test_wrong_layout_or_keypoint_count_is_a_clear_error():
 
 def test_ids_are_unique_and_never_reused_and_capacity_grows():
     """More people than slots grow the capacity; ids stay unique across deletions and reset()."""
-    persons = [PersonSpec(1.7, (x, 6.0), (x, 6.0), motion="stand", facing=-np.pi / 2) for x in np.linspace(-2.5, 2.5, 6)]
+    persons = [
+        PersonSpec(1.7, (x, 6.0), (x, 6.0), motion="stand", facing=-np.pi / 2) for x in np.linspace(-2.5, 2.5, 6)
+    ]
     scene = make_scene(persons, 3, layout="coco17", seed=7)
     tr = Tracker(scene.camera, TrackerConfig(capacity=2, max_age=0), layout="coco17")
     states = tr.update(scene.frames[0])

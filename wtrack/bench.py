@@ -2,6 +2,7 @@
 
     python -m wtrack.bench kernels [--device cpu|cuda] [--persons 1,8,64,1024]
     python -m wtrack.bench tracker [--persons 1,4,8,16] [--frames 200]
+    python -m wtrack.bench export [--persons 8] [--frames 3000]
 
 Every figure printed names the device it ran on.
 """
@@ -88,6 +89,47 @@ def bench_kernels(device: str, persons: list[int], layout: str = "body25") -> li
     return rows
 
 
+def bench_export(persons: int, frames: int, out_dir: str | None = None) -> dict:
+    """Seconds to write USD (.usdc and .usda), BVH and JSON for ``persons`` tracks of ``frames`` frames."""
+    import tempfile
+    from pathlib import Path
+
+    from .export import to_bvh, to_json, to_usd
+    from .record import Recording, Track
+    from .skeleton import load_skeleton
+    from .synth import default_camera
+
+    skel = load_skeleton()
+    rng = np.random.default_rng(0)
+    rec = Recording(skel, default_camera(), 30.0, "body25")
+    rec.frame_indices = list(range(frames))
+    for i in range(persons):
+        t = Track(i, 1.7, np.array([1.0, 0, 0, 0]))
+        dof = rng.uniform(np.maximum(skel.dof_lower, -0.4), np.minimum(skel.dof_upper, 0.4), (frames, skel.dof_count))
+        dof[:, :3] = [0.0, 0.0, 5.0]
+        t.frames, t.dof = list(range(frames)), list(dof)
+        t.joints_cam = list(np.zeros((frames, skel.joint_count, 3)))
+        t.keypoints_2d = list(np.zeros((frames, 25, 2)))
+        t.status, t.confidence = ["tracked"] * frames, [1.0] * frames
+        rec.tracks[i] = t
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(out_dir or tmp)
+        for name, fn in (
+            ("usdc", lambda: to_usd(rec, d / "bench.usdc")),
+            ("usda", lambda: to_usd(rec, d / "bench.usda")),
+            ("bvh", lambda: to_bvh(rec, d / "bvh")),
+            ("json", lambda: to_json(rec, d / "bench.json")),
+        ):
+            t = time.perf_counter()
+            fn()
+            rows[name] = time.perf_counter() - t
+    print(f"# export: {persons} persons x {frames} frames, {_device_name('cpu')}")
+    for k, v in rows.items():
+        print(f"{k:>6} {v:8.2f} s")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m wtrack.bench", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="what", required=True)
@@ -99,15 +141,20 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--device", default="cpu")
     t.add_argument("--persons", default="1,4,8,16")
     t.add_argument("--frames", type=int, default=150)
+    e = sub.add_parser("export", help="seconds to export USD/BVH/JSON")
+    e.add_argument("--persons", default="8")
+    e.add_argument("--frames", type=int, default=3000)
     args = parser.parse_args(argv)
     wp.init()
-    persons = [int(x) for x in args.persons.split(",") if x]
+    persons = [int(x) for x in str(args.persons).split(",") if x]
     if args.what == "kernels":
         bench_kernels(args.device, persons, args.layout)
     elif args.what == "tracker":
         from .tracker_bench import bench_tracker
 
         bench_tracker(args.device, persons, args.frames)
+    elif args.what == "export":
+        bench_export(persons[0], args.frames)
     return 0
 
 

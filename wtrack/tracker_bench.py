@@ -22,7 +22,9 @@ def crowd(persons: int, frames: int, seed: int = 0, noise_px: float = 1.5):
     return make_scene(specs, frames, layout="body25", noise_px=noise_px, seed=seed)
 
 
-def bench_tracker(device: str, persons: list[int], frames: int = 150, config: TrackerConfig | None = None) -> list[dict]:
+def bench_tracker(
+    device: str, persons: list[int], frames: int = 150, config: TrackerConfig | None = None
+) -> list[dict]:
     """Print and return median ms per update() (after the first 10 frames) per person count."""
     import warp as wp
 

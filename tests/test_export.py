@@ -1,0 +1,355 @@
+"""Exports: USD (UsdSkel) read back through UsdSkel, the camera prim, BVH read back, JSON, preview, atomicity."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from wtrack import Tracker, TrackerConfig
+from wtrack.export import OutputError, check_writable, read_json, to_bvh, to_json, to_preview, to_usd
+from wtrack.record import Recording
+from wtrack.synth import PersonSpec, make_scene
+
+POS_TOL_M = 1e-3
+PX_TOL = 0.5
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def tracked():
+    """A recording of two people; person B exists only in frames 10-40."""
+    persons = [
+        PersonSpec(1.68, (-2.0, 5.0), (2.0, 5.5), motion="walk"),
+        PersonSpec(1.85, (1.0, 4.2), (1.0, 4.2), motion="wave", facing=-np.pi / 2, first=10, last=40),
+    ]
+    scene = make_scene(persons, 55, layout="body25", noise_px=1.0, seed=11)
+    tr = Tracker(scene.camera, TrackerConfig(max_age=0), layout="body25")
+    rec = Recording.for_tracker(tr, FPS)
+    states_by_frame = {}
+    for det in scene.frames:
+        states = tr.update(det)
+        rec.add(det.index, states)
+        states_by_frame[det.index] = states
+    assert len(rec.tracks) == 2
+    return rec, states_by_frame
+
+
+def _world_joints(rec, track):
+    """Expected world joint positions [F, J, 3]: the track's joints (on its final skeleton) in the export world."""
+    A, b = rec.stage_transform()
+    joints, _ = rec.skeleton_pose(track)
+    return joints @ A.T + b
+
+
+def test_export_joints_are_the_tracked_joints(tracked):
+    """Once the height estimate has settled, the exported skeleton's joints are exactly the online ones."""
+    rec, _ = tracked
+    for track in rec.tracks.values():
+        joints, _ = rec.skeleton_pose(track)
+        online = np.asarray(track.joints_cam)
+        settled = np.asarray(track.frames) - track.frames[0] >= TrackerConfig().size_frames
+        np.testing.assert_allclose(joints[settled], online[settled], atol=1e-4)
+        np.testing.assert_allclose(joints[:, 0], online[:, 0], atol=1e-5)  # the root is never changed
+
+
+def test_usd_joint_world_transforms_match_tracked_joints(tracked, tmp_path):
+    """UsdSkel.Cache + SkeletonQuery.ComputeJointWorldTransforms give back the tracked joints (≤ 1 mm)."""
+    from pxr import Usd, UsdSkel
+
+    rec, _ = tracked
+    path = to_usd(rec, tmp_path / "out.usda")
+    stage = Usd.Stage.Open(str(path))
+    cache = UsdSkel.Cache()
+    checked = 0
+    for track in rec.tracks.values():
+        root = UsdSkel.Root(stage.GetPrimAtPath(f"/World/Person_{track.id}"))
+        cache.Populate(root, Usd.TraverseInstanceProxies())
+        query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(f"/World/Person_{track.id}/Skeleton")))
+        assert query  # a valid query is truthy
+        want = _world_joints(rec, track)
+        from pxr import UsdGeom
+
+        xf_cache = UsdGeom.XformCache
+        for k in np.linspace(0, len(track.frames) - 1, 5).astype(int):
+            f = track.frames[k]
+            mats = query.ComputeJointWorldTransforms(xf_cache(Usd.TimeCode(f)))
+            got = np.array([[m[3][0], m[3][1], m[3][2]] for m in mats])
+            np.testing.assert_allclose(got, want[k], atol=POS_TOL_M)
+            checked += 1
+    assert checked == 10
+    assert stage.GetTimeCodesPerSecond() == FPS and stage.GetFramesPerSecond() == FPS
+    from pxr import UsdGeom
+
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, 54)
+
+
+def test_usd_bone_tips_land_on_child_joints(tracked, tmp_path):
+    """Each joint's local +Y (the bone axis DCC tools draw) points at its first child."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    rec, _ = tracked
+    stage = Usd.Stage.Open(str(to_usd(rec, tmp_path / "o.usdc")))
+    track = next(iter(rec.tracks.values()))
+    skel = rec.skeleton
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(f"/World/Person_{track.id}")), Usd.TraverseInstanceProxies())
+    q = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(f"/World/Person_{track.id}/Skeleton")))
+    mats = np.array(q.ComputeJointWorldTransforms(UsdGeom.XformCache(Usd.TimeCode(track.frames[3]))))
+    for j in range(1, skel.joint_count):
+        par = skel.joint_parent[j]
+        first_child = next(c for c in range(1, skel.joint_count) if skel.joint_parent[c] == par)
+        if first_child != j:
+            continue
+        y_axis = mats[par][1, :3] / np.linalg.norm(mats[par][1, :3])
+        d = mats[j][3, :3] - mats[par][3, :3]
+        if np.linalg.norm(d) > 1e-6:
+            assert np.dot(y_axis, d / np.linalg.norm(d)) > 0.999, skel.joint_names[par]
+
+
+def test_usd_validation_reports_no_errors(tracked, tmp_path):
+    """UsdValidation's registered validators report no errors on the exported stage."""
+    from pxr import Usd, UsdValidation
+
+    rec, _ = tracked
+    stage = Usd.Stage.Open(str(to_usd(rec, tmp_path / "v.usda")))
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadAllValidators()
+    assert validators
+    ctx = UsdValidation.ValidationContext(validators)
+    errors = [e for e in ctx.Validate(stage) if e.GetType() == UsdValidation.ValidationErrorType.Error]
+    assert not errors, [e.GetMessage() for e in errors]
+
+
+def test_usd_camera_projects_like_the_tracker_camera(tracked, tmp_path):
+    """A joint projected through the USD Camera prim lands on the tracker camera's pixel (≤ 0.5 px)."""
+    from pxr import Gf, Usd, UsdGeom
+
+    rec, _ = tracked
+    stage = Usd.Stage.Open(str(to_usd(rec, tmp_path / "c.usda")))
+    gcam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera")).GetCamera(Usd.TimeCode(0))
+    frustum = gcam.frustum
+    view, proj = frustum.ComputeViewMatrix(), frustum.ComputeProjectionMatrix()
+    cam = rec.camera
+    A, b = rec.stage_transform()
+    track = next(iter(rec.tracks.values()))
+    for x_cam in np.asarray(track.joints_cam[5])[::4]:
+        x_w = A @ x_cam + b
+        ndc = proj.Transform(view.Transform(Gf.Vec3d(*x_w)))
+        u = (ndc[0] + 1) / 2 * cam.width
+        v = (1 - ndc[1]) / 2 * cam.height
+        want = cam.project(x_cam)
+        assert abs(u - want[0]) <= PX_TOL and abs(v - want[1]) <= PX_TOL
+
+
+def test_usd_samples_only_where_tracked(tracked, tmp_path):
+    """A person present only in frames 10-40 has animation samples only there and is invisible outside."""
+    from pxr import Usd, UsdGeom
+
+    rec, _ = tracked
+    stage = Usd.Stage.Open(str(to_usd(rec, tmp_path / "s.usda")))
+    track = max(rec.tracks.values(), key=lambda t: t.frames[0])
+    f0, f1 = track.frames[0], track.frames[-1]
+    assert 10 <= f0 <= 13 and 40 <= f1 <= 41  # spawned within 3 frames, deleted at once (max_age = 0)
+    anim = stage.GetPrimAtPath(f"/World/Person_{track.id}/Skeleton/Animation")
+    for name in ("translations", "rotations", "scales"):
+        times = anim.GetAttribute(name).GetTimeSamples()
+        assert times == [float(f) for f in range(f0, f1 + 1)]
+    vis = UsdGeom.Imageable(stage.GetPrimAtPath(f"/World/Person_{track.id}"))
+    assert vis.ComputeVisibility(Usd.TimeCode(5)) == UsdGeom.Tokens.invisible
+    assert vis.ComputeVisibility(Usd.TimeCode(f0 + 2)) == UsdGeom.Tokens.inherited
+    assert vis.ComputeVisibility(Usd.TimeCode(50)) == UsdGeom.Tokens.invisible
+    attr = anim.GetAttribute("rotations")
+    assert str(attr.GetTypeName()) == "quatf[]"
+    assert str(anim.GetAttribute("translations").GetTypeName()) == "float3[]"
+    assert str(anim.GetAttribute("scales").GetTypeName()) == "half3[]"
+
+
+def _parse_bvh(text):
+    """A small BVH reader: joint offsets, channels and per-frame world positions (test's own)."""
+    from scipy.spatial.transform import Rotation
+
+    tokens = text.split()
+    i = 0
+    joints, parents, offsets, channels, stack = [], [], [], [], []
+    while tokens[i] != "MOTION":
+        t = tokens[i]
+        if t in ("ROOT", "JOINT"):
+            joints.append(tokens[i + 1])
+            parents.append(stack[-1] if stack else -1)
+            i += 2
+        elif t == "End":
+            joints.append(None)
+            parents.append(stack[-1])
+            i += 2
+        elif t == "{":
+            stack.append(len(joints) - 1)
+            i += 1
+        elif t == "}":
+            stack.pop()
+            i += 1
+        elif t == "OFFSET":
+            offsets.append([float(x) for x in tokens[i + 1 : i + 4]])
+            channels.append([])
+            i += 4
+        elif t == "CHANNELS":
+            n = int(tokens[i + 1])
+            channels[-1] = tokens[i + 2 : i + 2 + n]
+            i += 2 + n
+        else:
+            i += 1
+    frames = int(tokens[i + 2])
+    frame_time = float(tokens[i + 5])
+    vals = np.array(tokens[i + 6 :], dtype=float).reshape(frames, -1)
+    pos = np.zeros((frames, len(joints), 3))
+    for f in range(frames):
+        c = 0
+        rots = [None] * len(joints)
+        for j in range(len(joints)):
+            ch = channels[j]
+            v = vals[f, c : c + len(ch)]
+            c += len(ch)
+            t = np.array(offsets[j])
+            order = "".join(n[0] for n in ch if n.endswith("rotation"))
+            ang = [v[k] for k, n in enumerate(ch) if n.endswith("rotation")]
+            r = Rotation.from_euler(order, ang, degrees=True).as_matrix() if order else np.eye(3)
+            for k, n in enumerate(ch):
+                if n.endswith("position"):
+                    t["XYZ".index(n[0])] = v[k]
+            if parents[j] < 0:
+                pos[f, j], rots[j] = t, r
+            else:
+                pr = rots[parents[j]]
+                pos[f, j] = pos[f, parents[j]] + pr @ t
+                rots[j] = pr @ r
+    return joints, pos, frame_time
+
+
+def test_bvh_reproduces_joint_positions(tracked, tmp_path):
+    """The BVH read back by a small parser reproduces the tracked joints (≤ 1 mm) and the frame time."""
+    rec, _ = tracked
+    paths = to_bvh(rec, tmp_path / "bvh")
+    assert len(paths) == 2
+    skel = rec.skeleton
+    for path in paths:
+        track = rec.tracks[int(path.stem.split("_")[1])]
+        names, pos, frame_time = _parse_bvh(path.read_text())
+        assert frame_time == pytest.approx(1 / FPS)
+        world = _world_joints(rec, track)
+        bvh_world = pos / 100.0 @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # BVH (Y up, cm) → world
+        # End Sites carry no name: they are the leaf joints, in depth-first order of the hierarchy.
+        kids = {
+            j: [c for c in range(1, skel.joint_count) if skel.joint_parent[c] == j] for j in range(skel.joint_count)
+        }
+        dfs, stack = [], [0]
+        while stack:
+            j = stack.pop()
+            dfs.append(j)
+            stack.extend(reversed(kids[j]))
+        leaves = iter([j for j in dfs if not kids[j]])
+        mapping = [skel.joint_index(n) if n is not None else next(leaves) for n in names]
+        assert sorted(mapping) == list(range(skel.joint_count))
+        for k, j in enumerate(mapping):
+            np.testing.assert_allclose(bvh_world[:, k], world[:, j], atol=POS_TOL_M)
+        assert pos.shape[0] == len(track.frames)
+
+
+def test_json_contract(tracked, tmp_path):
+    """The result JSON follows wtrack.tracks/1: fps, joint names, per-frame index and persons in metres."""
+    rec, _ = tracked
+    path = to_json(rec, tmp_path / "r.json")
+    doc = read_json(path)
+    assert doc["format"] == "wtrack.tracks/1" and doc["fps"] == FPS
+    for name in ("pelvis", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle", "l_shoulder",
+                 "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist", "neck", "head"):  # fmt: skip
+        assert name in doc["joint_names"]
+    assert [f["index"] for f in doc["frames"]] == list(range(55))
+    person = doc["frames"][20]["persons"][0]
+    track = rec.tracks[person["id"]]
+    k = track.frames.index(20)
+    np.testing.assert_allclose(person["joints_cam"], rec.skeleton_pose(track)[0][k], atol=1e-5)
+    assert len(person["joints_cam"]) == len(doc["joint_names"])
+    assert {"id", "status", "height", "confidence", "joints_cam", "joints_world", "keypoints_2d"} <= set(person)
+
+
+def test_preview_video_has_every_frame(tracked, tmp_path):
+    """The preview video holds one frame per input frame, at the input's size."""
+    import cv2
+
+    rec, states = tracked
+    path = to_preview(rec, states, tmp_path / "p.mp4", size=(640, 360))
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        assert img.shape == (360, 640, 3)
+        n += 1
+    assert n == 55
+
+
+def test_unwritable_paths_fail_clearly(tmp_path):
+    """Unwritable outputs are refused up front with the path in the message."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(ro, 0o500)
+    try:
+        if not os.access(ro, os.W_OK):  # root may write read-only folders; the cases below still run
+            with pytest.raises(OutputError, match="cannot write"):
+                check_writable(ro / "out.usda")
+    finally:
+        os.chmod(ro, 0o700)
+    with pytest.raises(OutputError, match="is a directory"):
+        check_writable(tmp_path)
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(OutputError, match="not a directory"):
+        check_writable(f, directory=True)
+    with pytest.raises(OutputError, match="cannot write"):
+        check_writable(f / "sub" / "x.json")
+
+
+def test_interrupted_export_leaves_no_truncated_file(tracked, tmp_path, monkeypatch):
+    """An export that fails midway leaves neither a partial file under the final name nor a temporary."""
+    import wtrack.export.json_io as jio
+
+    rec, _ = tracked
+    target = tmp_path / "r.json"
+    target.write_text('{"old": true}')
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(jio.json, "dumps", boom)
+    with pytest.raises(KeyboardInterrupt):
+        to_json(rec, target)
+    assert json.loads(target.read_text()) == {"old": True}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]
+
+
+def test_blender_imports_one_armature_per_person(tracked, tmp_path):
+    """Blender (bpy, if installed) imports one armature per person with the right frame range and joints."""
+    bpy = pytest.importorskip("bpy", reason="bpy not installed (pip install -e '.[blender]', Python 3.11)")
+    rec, _ = tracked
+    path = to_usd(rec, tmp_path / "b.usdc")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.usd_import(filepath=str(path))
+    arms = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    assert len(arms) == len(rec.tracks)
+    scene = bpy.context.scene
+    assert (scene.frame_start, scene.frame_end) == rec.frame_range
+    track = next(iter(rec.tracks.values()))
+    f = track.frames[len(track.frames) // 2]
+    scene.frame_set(f)
+    arm = next(a for a in arms if a.name.endswith(f"Person_{track.id}") or str(track.id) in a.name)
+    want = _world_joints(rec, track)[track.frames.index(f)]
+    for j, name in enumerate(rec.skeleton.joint_names):
+        pb = arm.pose.bones.get(name)
+        if pb is not None:
+            head = np.array(arm.matrix_world @ pb.head)
+            np.testing.assert_allclose(head, want[j], atol=2e-3)
