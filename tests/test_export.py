@@ -346,10 +346,17 @@ def test_blender_imports_one_armature_per_person(tracked, tmp_path):
     track = next(iter(rec.tracks.values()))
     f = track.frames[len(track.frames) // 2]
     scene.frame_set(f)
-    arm = next(a for a in arms if a.name.endswith(f"Person_{track.id}") or str(track.id) in a.name)
+    arm = next(a for a in arms if a.parent is not None and a.parent.name == f"Person_{track.id}")
     want = _world_joints(rec, track)[track.frames.index(f)]
+    checked = 0
     for j, name in enumerate(rec.skeleton.joint_names):
         pb = arm.pose.bones.get(name)
         if pb is not None:
             head = np.array(arm.matrix_world @ pb.head)
             np.testing.assert_allclose(head, want[j], atol=2e-3)
+            children = [c for c in range(1, len(want)) if rec.skeleton.joint_parent[c] == j]
+            if len(children) == 1:  # the bone's tip lands on its only child
+                child = children[0]
+                np.testing.assert_allclose(np.array(arm.matrix_world @ pb.tail), want[child], atol=2e-3)
+                checked += 1
+    assert checked >= 15
