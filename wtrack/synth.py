@@ -133,6 +133,7 @@ def make_scene(
     layout: str = "body25",
     fps: float = 30.0,
     noise_px: float = 0.0,
+    dropout: float = 0.0,
     skeleton: Skeleton | None = None,
     seed: int = 0,
     shuffle: bool = True,
@@ -141,6 +142,7 @@ def make_scene(
 
     Args:
         noise_px: standard deviation of Gaussian keypoint noise [px] (0 for exact keypoints).
+        dropout: probability that a keypoint is missing (confidence 0).
     """
     skel = skeleton or load_skeleton()
     cam = camera or default_camera()
@@ -185,6 +187,8 @@ def make_scene(
             if not inside.any():
                 continue
             conf = np.where(inside, rng.uniform(0.75, 1.0, K) if noise_px > 0 else 0.95, 0.0)
+            if dropout > 0:
+                conf = np.where(rng.random(K) < dropout, 0.0, conf)
             truth[pid] = jp
             if inside.all():
                 full.add(pid)

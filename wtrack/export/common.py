@@ -46,6 +46,9 @@ def atomic_path(path: str | Path, suffix: str | None = None):
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=suffix or p.suffix, dir=p.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the result should look like any other file written
     try:
         yield Path(tmp)
         os.replace(tmp, p)

@@ -1,0 +1,255 @@
+"""Inputs (keypoint readers, camera files, frames, the ONNX detector), the CLI end to end, and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from wtrack.cli import main
+from wtrack.io.detector import PoseDetector, letterbox, nms
+from wtrack.io.keypoints import open_keypoints, read_npz, write_npz
+from wtrack.synth import PersonSpec, make_scene
+
+from .conftest import shared_path
+from .onnx_models import not_a_pose_model, person_keypoints, rtmo_model, yolo_pose_model
+
+pytest.importorskip("onnx", reason="the tiny test models are built with onnx (pip install -e '.[test]')")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    persons = [
+        PersonSpec(1.70, (-1.5, 5.0), (1.5, 5.3), motion="walk"),
+        PersonSpec(1.80, (1.2, 4.5), (1.2, 4.5), motion="stand", facing=-np.pi / 2),
+    ]
+    return make_scene(persons, 20, layout="body25", noise_px=1.0, seed=21)
+
+
+def write_openpose(folder, scene, layout="body25", start=0):
+    folder.mkdir(parents=True, exist_ok=True)
+    for n, det in enumerate(scene.frames):
+        people = []
+        for kp, c in zip(det.keypoints, det.confidence, strict=True):
+            if layout == "coco18":  # BODY_25 minus mid-hip and the feet
+                sel = [0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18]
+                kp, c = kp[sel], c[sel]
+            flat = np.concatenate([kp, c[:, None]], axis=1).reshape(-1).tolist()
+            people.append({"person_id": [-1], "pose_keypoints_2d": flat})
+        (folder / f"clip_{start + n:012d}_keypoints.json").write_text(json.dumps({"version": 1.3, "people": people}))
+    return folder
+
+
+def test_openpose_reader_orders_frames_and_detects_layout(tmp_path, scene):
+    """An OpenPose folder reads back in file-number order with its layout (BODY_25 and COCO-18)."""
+    folder = write_openpose(tmp_path / "op", scene, start=100)
+    (folder / "clip_000000000099_keypoints.json").write_text(json.dumps({"people": []}))
+    seq = open_keypoints(folder)
+    assert seq.layout == "body25"
+    assert [d.index for d in seq][:3] == [99, 100, 101]
+    assert len(seq.frames[0]) == 0 and len(seq.frames[1]) == 2
+    np.testing.assert_allclose(seq.frames[1].keypoints, scene.frames[0].keypoints, atol=1e-9)
+    seq18 = open_keypoints(write_openpose(tmp_path / "op18", scene, layout="coco18"))
+    assert seq18.layout == "coco18" and seq18.frames[0].keypoints.shape[1:] == (18, 2)
+
+
+def test_coco_results_reader(tmp_path):
+    """COCO results map image_id to frames, with scores and 17 keypoints."""
+    kp = person_keypoints(300, 200, 150)
+    flat = np.concatenate([kp, np.full((17, 1), 0.8)], 1).reshape(-1).tolist()
+    rows = [{"image_id": 7, "category_id": 1, "keypoints": flat, "score": 0.9},
+            {"image_id": 3, "category_id": 1, "keypoints": flat, "score": 0.7},
+            {"image_id": 7, "category_id": 1, "keypoints": flat, "score": 0.6}]  # fmt: skip
+    p = tmp_path / "res.json"
+    p.write_text(json.dumps(rows))
+    seq = open_keypoints(p)
+    assert seq.layout == "coco17" and [d.index for d in seq] == [3, 7]
+    assert len(seq.frames[1]) == 2 and seq.frames[1].score.tolist() == [0.9, 0.6]
+    np.testing.assert_allclose(seq.frames[0].keypoints[0], kp)
+
+
+def test_npz_round_trip(tmp_path, scene):
+    """The project's NPZ keeps frame numbers, keypoints, confidences, layout and fps."""
+    p = write_npz(tmp_path / "k.npz", scene.frames, fps=25.0)
+    seq = read_npz(p)
+    assert seq.layout == "body25" and seq.fps == 25.0 and len(seq) == len(scene.frames)
+    for a, b in zip(seq, scene.frames, strict=True):
+        assert a.index == b.index
+        np.testing.assert_allclose(a.keypoints, b.keypoints, atol=1e-3)
+        np.testing.assert_allclose(a.confidence, b.confidence, atol=1e-6)
+
+
+def test_letterbox_and_nms():
+    """Letterboxing keeps the aspect ratio with centred padding; NMS drops overlapping weaker boxes."""
+    img = np.zeros((96, 128, 3), np.uint8)
+    out, s, (dx, dy) = letterbox(img, (64, 64))
+    assert out.shape == (64, 64, 3) and s == 0.5 and (dx, dy) == (0, 8)
+    boxes = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [50, 50, 60, 60]], float)
+    assert nms(boxes, np.array([0.9, 0.8, 0.7]), 0.5).tolist() == [0, 2]
+
+
+@pytest.mark.parametrize("kind", ["yolo", "yolo_transposed", "rtmo"])
+def test_detector_decodes_both_layouts(tmp_path, kind):
+    """Tiny ONNX models in the YOLO-pose and RTMO layouts decode to the right persons in frame pixels."""
+    persons = [(20.0, 30.0, 30.0, 0.9), (45.0, 32.0, 24.0, 0.6)]
+    path = tmp_path / f"{kind}.onnx"
+    if kind == "rtmo":
+        rtmo_model(path, persons)
+    else:
+        yolo_pose_model(path, persons, transpose=kind == "yolo_transposed")
+    det = PoseDetector(path)
+    assert det.kind == ("rtmo" if kind == "rtmo" else "yolo")
+    frame = np.zeros((96, 128, 3), np.uint8)  # letterboxed by 0.5 with 8 px of padding on top
+    d = det(frame, index=4)
+    assert d.layout == "coco17" and d.index == 4 and len(d) == 2  # the duplicate is suppressed
+    np.testing.assert_allclose(d.score, [0.9, 0.6], atol=1e-6)
+    want = (person_keypoints(20.0, 30.0, 30.0) - [0, 8]) / 0.5
+    np.testing.assert_allclose(d.keypoints[0], want, atol=1e-3)
+    assert np.all(d.confidence > 0.7)
+
+
+def test_real_model_finds_people_in_the_street_video():
+    """The real YOLO11n-pose model finds ≥ 4 persons with 17 keypoints in frame 100 of the street video."""
+    model = shared_path("models/yolo11n_pose/yolo11n-pose.onnx")
+    video = shared_path("data/video/openpose_example/video.avi")
+    cap = cv2.VideoCapture(str(video))
+    cap.set(cv2.CAP_PROP_POS_FRAMES, 100)
+    ok, img = cap.read()
+    assert ok
+    d = PoseDetector(model)(img, index=100)
+    assert len(d) >= 4 and d.keypoints.shape[1:] == (17, 2)
+    assert np.all((d.keypoints[..., 0] > -5) & (d.keypoints[..., 0] < 1285))
+
+
+def _result(path):
+    doc = json.loads(path.read_text())
+    assert doc["format"] == "wtrack.tracks/1"
+    return doc
+
+
+def test_cli_track_keypoint_folder(tmp_path, scene, capsys):
+    """``wtrack track --keypoints`` on an OpenPose folder writes a valid result JSON, USD and BVH."""
+    folder = write_openpose(tmp_path / "op", scene)
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(scene.camera.to_dict()))
+    out = tmp_path / "r.json"
+    rc = main(["track", "--keypoints", str(folder), "--camera", str(cam), "--fps", "30", "--out", str(out),
+               "--usd", str(tmp_path / "o.usdc"), "--bvh", str(tmp_path / "bvh"), "--quiet"])  # fmt: skip
+    assert rc == 0
+    doc = _result(out)
+    assert [f["index"] for f in doc["frames"]] == list(range(20))
+    assert {p["id"] for f in doc["frames"] for p in f["persons"]} == {0, 1}
+    assert (tmp_path / "o.usdc").is_file() and len(list((tmp_path / "bvh").glob("*.bvh"))) == 2
+    text = capsys.readouterr().out
+    assert "frames: 20" in text and "fitting:" in text and "2 track ids" in text
+
+
+def test_cli_track_video_with_model(tmp_path, capsys):
+    """``wtrack track VIDEO --model`` on a short video written with OpenCV gives a valid result JSON."""
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (128, 96))
+    for i in range(6):
+        w.write(np.full((96, 128, 3), 40 + i, np.uint8))
+    w.release()
+    model = yolo_pose_model(tmp_path / "m.onnx", [(32.0, 32.0, 40.0, 0.9)])
+    out = tmp_path / "r.json"
+    rc = main(["track", str(video), "--model", str(model), "--fov", "60", "--height", "1.7", "--out", str(out),
+               "--preview", str(tmp_path / "p.mp4"), "--quiet"])  # fmt: skip
+    assert rc == 0
+    doc = _result(out)
+    assert doc["fps"] == 25.0 and len(doc["frames"]) == 6
+    assert all(len(f["persons"]) == 1 for f in doc["frames"])
+    assert (tmp_path / "p.mp4").stat().st_size > 0
+    assert "detection:" in capsys.readouterr().out
+
+
+def test_cli_demo(tmp_path, capsys):
+    """``wtrack demo`` writes USD, JSON and a preview and prints its accuracy against its own truth."""
+    rc = main(["demo", "--out-dir", str(tmp_path), "--frames", "90", "--quiet"])
+    assert rc == 0
+    for name in ("demo.usda", "demo.json", "demo_preview.mp4"):
+        assert (tmp_path / name).stat().st_size > 0
+    text = capsys.readouterr().out
+    assert "MPJPE" in text and "identity" in text and "coverage" in text
+
+
+def test_models_download_with_checksum(tmp_path, monkeypatch, capsys):
+    """``wtrack models download`` fetches a file:// URL into the cache and checks its SHA-256."""
+    import hashlib
+
+    monkeypatch.setenv("WTRACK_CACHE", str(tmp_path / "cache"))
+    src = tmp_path / "pose.onnx"
+    src.write_bytes(b"not really a model" * 100)
+    digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    assert main(["models", "download", src.as_uri(), "--sha256", digest]) == 0
+    cached = tmp_path / "cache" / "models" / "pose.onnx"
+    assert cached.read_bytes() == src.read_bytes()
+    assert main(["models", "download", src.as_uri(), "--sha256", "0" * 64, "--name", "bad.onnx"]) == 2
+    assert not (tmp_path / "cache" / "models" / "bad.onnx").exists()
+    assert "SHA-256 mismatch" in capsys.readouterr().err
+    assert main(["models"]) == 0
+    assert "AGPL-3.0" in capsys.readouterr().out
+
+
+def _bad_cases(tmp_path, scene):
+    folder = write_openpose(tmp_path / "op", scene)
+    bad_json = tmp_path / "badjson"
+    bad_json.mkdir()
+    (bad_json / "a_000000000000_keypoints.json").write_text("{ nope")
+    wrong_count = tmp_path / "wrong"
+    wrong_count.mkdir()
+    (wrong_count / "a_000000000000_keypoints.json").write_text(
+        json.dumps({"people": [{"pose_keypoints_2d": [1.0, 2.0, 0.5] * 20}]})
+    )
+    not_video = tmp_path / "nv.mp4"
+    not_video.write_bytes(b"garbage" * 50)
+    not_pose = not_a_pose_model(tmp_path / "np.onnx")
+    cam_missing = tmp_path / "c1.json"
+    cam_missing.write_text(json.dumps({"fx": 1000, "cx": 640, "cy": 360}))
+    cam_fx = tmp_path / "c2.json"
+    cam_fx.write_text(json.dumps({"fx": -5, "fy": 1000, "cx": 640, "cy": 360}))
+    cam_r = tmp_path / "c3.json"
+    cam_r.write_text(json.dumps({"fx": 1000, "fy": 1000, "cx": 640, "cy": 360, "R": [[1, 0, 0], [0, 2, 0], [0, 0, 1]],
+                                 "t": [0, 0, 0]}))  # fmt: skip
+    video = tmp_path / "ok.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (64, 64))
+    w.write(np.zeros((64, 64, 3), np.uint8))
+    w.release()
+    kp = ["track", "--keypoints"]
+    return {
+        "missing_path": (kp + [str(tmp_path / "nope")], "no such file"),
+        "malformed_json": (kp + [str(bad_json)], "malformed JSON"),
+        "wrong_keypoint_count": (kp + [str(wrong_count)], "20 keypoints"),
+        "video_cannot_open": (
+            ["track", str(not_video), "--model", str(yolo_pose_model(tmp_path / "y.onnx", [(32, 32, 30, 0.9)]))],
+            "cannot open or decode",
+        ),  # fmt: skip
+        "not_a_pose_model": (["track", str(video), "--model", str(not_pose)], "not a supported pose model"),
+        "camera_missing_fields": (kp + [str(folder), "--camera", str(cam_missing)], "missing field(s) fy"),
+        "camera_fx": (kp + [str(folder), "--camera", str(cam_fx)], "fx and fy must be > 0"),
+        "camera_R": (kp + [str(folder), "--camera", str(cam_r)], "R is not a rotation"),
+        "unwritable_output": (kp + [str(folder), "--out", str(tmp_path / "ok.avi" / "x.json")], "cannot write"),
+        "no_model": (["track", str(video)], "need --model"),
+        "bad_usd_extension": (kp + [str(folder), "--usd", str(tmp_path / "o.fbx")], ".usda"),
+    }
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["missing_path", "malformed_json", "wrong_keypoint_count", "video_cannot_open", "not_a_pose_model",
+     "camera_missing_fields", "camera_fx", "camera_R", "unwritable_output", "no_model", "bad_usd_extension"],
+)  # fmt: skip
+def test_bad_input_is_one_line_and_exit_2(tmp_path, scene, capsys, case):
+    """Bad input: exit code 2, one line on stderr, and no output file left behind."""
+    args, words = _bad_cases(tmp_path, scene)[case]
+    out = tmp_path / "result.json"
+    rc = main(args + ["--out", str(out), "--quiet"] if "--out" not in args else args + ["--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    errors = [e for e in err if e.startswith("wtrack: error:")]
+    assert len(errors) == 1 and words in errors[0], err
+    assert "Traceback" not in "\n".join(err)
+    assert not out.exists()
+    assert not list(tmp_path.glob(".result.*"))

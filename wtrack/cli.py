@@ -1,0 +1,272 @@
+"""The ``wtrack`` command line: ``track``, ``demo``, ``models`` (and ``eval``, ``batch`` where installed).
+
+Bad input gets a one-line error on stderr and exit code 2; nothing half-written is left under a final name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(ValueError):
+    """A problem with the command line or its inputs (exit code 2)."""
+
+
+def _warn(msg: str) -> None:
+    print(f"wtrack: warning: {msg}", file=sys.stderr)
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size must look like 1280x720, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise UsageError(f"--size must be positive, got {text!r}")
+    return w, h
+
+
+STANDARD_SIZES = [(640, 480), (1280, 720), (1920, 1080), (2560, 1440), (3840, 2160)]
+
+
+def _guess_size(seq) -> tuple[int, int]:
+    """The smallest standard frame size holding every confident keypoint."""
+    import numpy as np
+
+    mx = np.zeros(2)
+    for d in seq:
+        if len(d):
+            ok = d.confidence > 0
+            if ok.any():
+                mx = np.maximum(mx, d.keypoints[ok].max(0))
+    for w, h in STANDARD_SIZES:
+        if mx[0] <= w and mx[1] <= h:
+            return w, h
+    return int(np.ceil(mx[0])), int(np.ceil(mx[1]))
+
+
+def _camera(args, size: tuple[int, int]):
+    from .camera import DEFAULT_FOV_DEG, Camera
+    from .io.camera_files import load_camera
+
+    if args.camera and args.fov:
+        raise UsageError("give --camera or --fov, not both")
+    if args.camera:
+        cam = load_camera(args.camera)
+        if cam.width is None:
+            cam.width, cam.height = size
+        return cam
+    fov = args.fov if args.fov else DEFAULT_FOV_DEG
+    cam = Camera.from_fov(size[0], size[1], fov)
+    if not args.fov:
+        _warn(
+            f"no camera given: assuming a {fov:.0f}° horizontal field of view (fx = fy = {cam.fx:.0f} px for "
+            f"{size[0]}x{size[1]}); pass --camera camera.json or --fov DEG for metric depth"
+        )
+    return cam
+
+
+def _device(name: str) -> str:
+    import warp as wp
+
+    if name == "cuda":
+        name = "cuda:0"
+    try:
+        wp.get_device(name)
+    except Exception:
+        raise UsageError(f"--device {name}: Warp finds no such device (available: {', '.join(d.alias for d in wp.get_devices())})") from None  # fmt: skip
+    return name
+
+
+def cmd_track(args) -> int:
+    from .config import TrackerConfig
+    from .export.common import check_writable
+    from .pipeline import Outputs, run
+    from .tracker import Tracker
+
+    if (args.input is None) == (args.keypoints is None):
+        raise UsageError("give one input: a video, an image folder or a webcam index, or --keypoints PATH")
+    outputs = Outputs(
+        json=Path(args.out) if args.out else None,
+        usd=Path(args.usd) if args.usd else None,
+        bvh=Path(args.bvh) if args.bvh else None,
+        preview=Path(args.preview) if args.preview else None,
+    )
+    if not any((outputs.json, outputs.usd, outputs.bvh, outputs.preview)):
+        outputs.json = Path("wtrack_result.json")
+        _warn(f"no output given: writing {outputs.json} (see --out, --usd, --bvh, --preview)")
+    outputs.check()
+    for p in (outputs.json, outputs.usd, outputs.preview):
+        if p is not None:
+            check_writable(p)
+    if args.fps is not None and not args.fps > 0:
+        raise UsageError(f"--fps must be > 0, got {args.fps}")
+    if args.height is not None and not (0.3 <= args.height <= 3.0):
+        raise UsageError(f"--height is a stature in metres (0.3-3.0), got {args.height}")
+    device = _device(args.device)
+    cfg = TrackerConfig.paper() if args.preset == "paper" else TrackerConfig()
+    if args.height is not None:
+        cfg = cfg.replace(size=args.height)
+
+    images = None
+    source = None
+    if args.keypoints:
+        from .io.keypoints import open_keypoints
+
+        seq = open_keypoints(args.keypoints)
+        layout = args.layout or seq.layout
+        if args.layout and args.layout != seq.layout:
+            raise UsageError(f"--layout {args.layout}: the keypoint input is in layout '{seq.layout}'")
+        size = _parse_size(args.size) if args.size else None
+        if size is None:
+            size = _guess_size(seq)
+            if not args.camera:
+                _warn(f"frame size unknown for keypoint input: assuming {size[0]}x{size[1]} (pass --size WxH)")
+        fps = args.fps or seq.fps or 30.0
+        if not (args.fps or seq.fps):
+            _warn("frame rate unknown for keypoint input: assuming 30 fps (pass --fps)")
+        total = len(seq)
+        frames = ((d, None, None) for d in seq)
+    else:
+        from .io.detector import PoseDetector
+        from .io.frames import FrameSource
+
+        if not args.model:
+            raise UsageError("video, image and webcam input need --model m.onnx (see: wtrack models)")
+        detector = PoseDetector(args.model, device=args.device)
+        source = FrameSource(args.input)
+        size = (source.width, source.height)
+        fps = args.fps or source.fps or 30.0
+        if not (args.fps or source.fps):
+            _warn("the input has no frame rate: assuming 30 fps (pass --fps)")
+        layout = detector.layout
+        total = source.count
+        if args.max_frames:
+            total = min(total, args.max_frames) if total else args.max_frames
+
+        def frames_from_source():
+            for i, img in source:
+                if args.max_frames and i >= args.max_frames:
+                    break
+                t = time.perf_counter()
+                det = detector(img, index=i)
+                yield det, img, (time.perf_counter() - t) * 1e3
+
+        frames = frames_from_source()
+        images = True
+    camera = _camera(args, size)
+    tracker = Tracker(camera, cfg, skeleton=args.skeleton, layout=layout, device=device)
+    if images is None and outputs.preview is not None:
+        outputs.preview_size = size
+    try:
+        summary, _ = run(tracker, frames, fps, outputs, total=total, progress=not args.quiet)
+    finally:
+        if source is not None:
+            source.close()
+    for line in summary.lines():
+        print(line)
+    if summary.interrupted:
+        print(f"stopped by the user after {summary.frames} frames; outputs hold those frames", file=sys.stderr)
+        webcam = args.input is not None and str(args.input).isdigit()
+        return 0 if webcam else EXIT_INTERRUPTED
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    out = Path(args.out_dir)
+    device = _device(args.device)
+    res = run_demo(out, frames=args.frames, device=device, preview=not args.no_preview, progress=not args.quiet)
+    for line in res["summary"].lines():
+        print(line)
+    print(
+        f"accuracy vs ground truth ({res['persons']} people, {res['person_frames']} person-frames, 2 px noise, "
+        f"5% dropouts):\n"
+        f"  MPJPE {res['mpjpe_mm']:.0f} mm root-relative, PA-MPJPE {res['pa_mpjpe_mm']:.0f} mm, "
+        f"root {res['root_mm']:.0f} mm ({res['root_pct_depth']:.1f}% of depth), height {res['height_mm']:.0f} mm\n"
+        f"  coverage {res['coverage'] * 100:.1f}% of fully visible person-frames, {res['id_switches']} identity "
+        f"switches, {res['tracks']} tracks for {res['persons']} people"
+    )
+    print(f"demo took {res['seconds']:.1f} s")
+    return 0
+
+
+def cmd_models(args) -> int:
+    from .models import MODELS_TEXT, cache_dir, download
+
+    if args.action == "download":
+        if not args.url or not args.sha256:
+            raise UsageError("wtrack models download URL --sha256 HEX")
+        p = download(args.url, args.sha256, name=args.name)
+        print(p)
+        return 0
+    print(MODELS_TEXT, end="")
+    print(f"cache: {cache_dir()}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="wtrack", description="Multi-person 3D skeleton tracking from one camera.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("track", help="track a video, image folder, webcam or keypoint file")
+    t.add_argument("input", nargs="?", help="video file, image folder, or webcam index (0, 1, ...)")
+    t.add_argument("--keypoints", metavar="PATH", help="OpenPose JSON folder, COCO results .json or wtrack .npz")
+    t.add_argument("--model", metavar="M.onnx", help="ONNX pose model for video/image/webcam input")
+    t.add_argument("--camera", metavar="CAM", help="camera.json or OpenCV calibration .yml")
+    t.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view when there is no camera file")
+    t.add_argument("--size", metavar="WxH", help="frame size of keypoint input (guessed when absent)")
+    t.add_argument("--fps", type=float, metavar="F", help="frame rate (the video's, or 30)")
+    t.add_argument("--height", type=float, metavar="M", help="stature of every person [m]")
+    t.add_argument("--out", metavar="result.json", help="wtrack.tracks/1 JSON")
+    t.add_argument("--usd", metavar="out.usda", help="USD (UsdSkel) animation, .usda or .usdc")
+    t.add_argument("--bvh", metavar="DIR", help="one BVH file per person into DIR")
+    t.add_argument("--preview", metavar="out.mp4", help="preview video with the reprojected skeletons")
+    t.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
+    t.add_argument("--preset", choices=["default", "paper"], default="default", help="tracker settings")
+    t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
+    t.add_argument("--layout", metavar="NAME", help="keypoint layout of the input (read from the input)")
+    t.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_track)
+
+    d = sub.add_parser("demo", help="track a generated multi-person scene (no data or model needed)")
+    d.add_argument("--out-dir", default="wtrack_demo", help="where demo.usda, demo.json, demo_preview.mp4 go")
+    d.add_argument("--frames", type=int, default=240)
+    d.add_argument("--device", default="cpu")
+    d.add_argument("--no-preview", action="store_true")
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=cmd_demo)
+
+    m = sub.add_parser("models", help="where compatible pose models come from; download one into the cache")
+    m.add_argument("action", nargs="?", choices=["list", "download"], default="list")
+    m.add_argument("url", nargs="?")
+    m.add_argument("--sha256")
+    m.add_argument("--name")
+    m.set_defaults(func=cmd_models)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("wtrack: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (ValueError, OSError) as e:
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"wtrack: error: {msg}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,215 @@
+"""Readers of 2D keypoints that another detector produced; each yields per-frame Detections with a layout name.
+
+* OpenPose JSON folders: ``*_keypoints.json`` with ``people[].pose_keypoints_2d`` (BODY_25 or COCO-18), frames
+  ordered and numbered by the number in the file name;
+* COCO results JSON: ``[{"image_id", "keypoints": [x, y, v] * 17, "score"}, ...]``, image_id → frame;
+* wtrack NPZ: ``frames`` [M] int, ``keypoints`` [M, K, 2], ``confidence`` [M, K], ``layout``, optional ``fps``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..types import Detections
+
+OPENPOSE_LAYOUTS = {25: "body25", 18: "coco18"}
+COCO_LAYOUTS = {17: "coco17"}
+
+
+@dataclass
+class KeypointSequence:
+    """Per-frame Detections of a keypoint file or folder.
+
+    Attributes:
+        frames: Detections in frame order, each with ``index`` = the input's frame number.
+        layout: keypoint layout name; fps: frame rate when the file says, else None; source: the path.
+    """
+
+    frames: list[Detections]
+    layout: str
+    source: str
+    fps: float | None = None
+    meta: dict = field(default_factory=dict)
+
+    def __iter__(self) -> Iterator[Detections]:
+        return iter(self.frames)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def _load_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read: {e.strerror or e}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: malformed JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (JSON) file") from None
+
+
+def _triples(values, path: Path, what: str) -> np.ndarray:
+    a = np.asarray(values, dtype=np.float64)
+    if a.ndim != 1 or a.size % 3:
+        raise ValueError(f"{path}: {what} must be a flat list of (x, y, confidence) triples, got {a.size} numbers")
+    return a.reshape(-1, 3)
+
+
+def read_openpose(folder: str | Path) -> KeypointSequence:
+    """Read an OpenPose ``--write_json`` folder (BODY_25 or COCO-18)."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise ValueError(f"{d}: not a folder of OpenPose *_keypoints.json files")
+    files = []
+    for p in d.glob("*_keypoints.json"):
+        m = re.search(r"(\d+)_keypoints\.json$", p.name)
+        if m is None:
+            raise ValueError(f"{p}: no frame number before '_keypoints.json' in the file name")
+        files.append((int(m.group(1)), p))
+    if not files:
+        raise ValueError(f"{d}: holds no *_keypoints.json files")
+    files.sort()
+    frames, layout, K = [], None, None
+    for index, p in files:
+        doc = _load_json(p)
+        people = doc.get("people") if isinstance(doc, dict) else None
+        if not isinstance(people, list):
+            raise ValueError(f"{p}: expected an object with a 'people' list")
+        kps = []
+        for i, person in enumerate(people):
+            if not isinstance(person, dict) or "pose_keypoints_2d" not in person:
+                raise ValueError(f"{p}: person {i} has no 'pose_keypoints_2d'")
+            t = _triples(person["pose_keypoints_2d"], p, f"person {i} pose_keypoints_2d")
+            if t.shape[0] == 0:
+                continue
+            if K is None:
+                if t.shape[0] not in OPENPOSE_LAYOUTS:
+                    raise ValueError(
+                        f"{p}: person {i} has {t.shape[0]} keypoints; OpenPose BODY_25 has 25 and COCO-18 has 18"
+                    )
+                K, layout = t.shape[0], OPENPOSE_LAYOUTS[t.shape[0]]
+            if t.shape[0] != K:
+                raise ValueError(f"{p}: person {i} has {t.shape[0]} keypoints, earlier frames have {K}")
+            kps.append(t)
+        frames.append((index, kps))
+    if K is None:
+        K, layout = 25, "body25"  # no person anywhere: any layout serves
+    out = []
+    for index, kps in frames:
+        if kps:
+            a = np.stack(kps)
+            # OpenPose writes (0, 0, 0) for a missing keypoint.
+            out.append(Detections(a[..., :2], a[..., 2], layout, index=index))
+        else:
+            out.append(Detections.empty(K, layout, index=index))
+    return KeypointSequence(out, layout, str(d))
+
+
+def read_coco_results(path: str | Path) -> KeypointSequence:
+    """Read a COCO keypoint results file (17 keypoints); frames are the image ids (integers) or their order."""
+    p = Path(path)
+    doc = _load_json(p)
+    if isinstance(doc, dict) and "annotations" in doc:
+        doc = doc["annotations"]
+    if not isinstance(doc, list):
+        raise ValueError(f"{p}: expected a COCO results list of {{'image_id', 'keypoints', 'score'}}")
+    by_image: dict = {}
+    for i, r in enumerate(doc):
+        if not isinstance(r, dict) or "image_id" not in r or "keypoints" not in r:
+            raise ValueError(f"{p}: entry {i} lacks 'image_id' or 'keypoints'")
+        t = _triples(r["keypoints"], p, f"entry {i} keypoints")
+        if t.shape[0] != 17:
+            raise ValueError(f"{p}: entry {i} has {t.shape[0]} keypoints; COCO person keypoints have 17")
+        by_image.setdefault(r["image_id"], []).append((t, float(r.get("score", np.nan))))
+    ids = sorted(by_image, key=lambda k: (not isinstance(k, int), k))
+    numeric = all(isinstance(k, int) and k >= 0 for k in ids)
+    out = []
+    for n, image_id in enumerate(ids):
+        rows = by_image[image_id]
+        a = np.stack([t for t, _ in rows])
+        score = np.array([s for _, s in rows])
+        # COCO visibility flags (0/1/2) in ground truth, confidences in results: both map to [0, 1].
+        conf = a[..., 2] / 2.0 if np.all(np.isin(a[..., 2], (0.0, 1.0, 2.0))) and a[..., 2].max() > 1 else a[..., 2]
+        out.append(
+            Detections(
+                a[..., :2],
+                np.clip(conf, 0, 1),
+                "coco17",
+                score=None if np.any(np.isnan(score)) else np.clip(score, 0, 1),
+                index=int(image_id) if numeric else n,
+            )
+        )
+    return KeypointSequence(out, "coco17", str(p), meta={"image_ids": ids})
+
+
+def write_npz(path: str | Path, frames: list[Detections], *, fps: float | None = None) -> Path:
+    """Write Detections to the wtrack NPZ format (all frames in one file)."""
+    if not frames:
+        raise ValueError("write_npz: no frames")
+    layout = frames[0].layout
+    K = frames[0].keypoints.shape[1]
+    idx, kps, conf = [], [], []
+    for n, d in enumerate(frames):
+        f = d.index if d.index is not None else n
+        idx += [f] * len(d)
+        kps.append(d.keypoints.reshape(-1, K, 2))
+        conf.append(d.confidence.reshape(-1, K))
+    indices = np.array([d.index if d.index is not None else n for n, d in enumerate(frames)], dtype=np.int64)
+    p = Path(path)
+    np.savez_compressed(
+        p,
+        frames=np.array(idx, dtype=np.int64),
+        keypoints=np.concatenate(kps).astype(np.float32),
+        confidence=np.concatenate(conf).astype(np.float32),
+        frame_indices=indices,
+        layout=np.array(layout),
+        fps=np.array(np.nan if fps is None else fps),
+    )
+    return p
+
+
+def read_npz(path: str | Path) -> KeypointSequence:
+    """Read the wtrack NPZ format (see :func:`write_npz`)."""
+    p = Path(path)
+    try:
+        z = np.load(p, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{p}: not a readable NPZ file ({e})") from None
+    need = {"frames", "keypoints", "confidence", "layout"}
+    if not need <= set(z.files):
+        raise ValueError(f"{p}: NPZ lacks {', '.join(sorted(need - set(z.files)))}")
+    f, kp, conf = z["frames"], z["keypoints"], z["confidence"]
+    if kp.ndim != 3 or kp.shape[2] != 2 or conf.shape != kp.shape[:2] or f.shape != kp.shape[:1]:
+        raise ValueError(f"{p}: expected frames [M], keypoints [M, K, 2], confidence [M, K]; got {f.shape}, "
+                         f"{kp.shape}, {conf.shape}")  # fmt: skip
+    layout = str(z["layout"])
+    indices = z["frame_indices"] if "frame_indices" in z.files else np.unique(f)
+    fps = float(z["fps"]) if "fps" in z.files and np.isfinite(z["fps"]) else None
+    out = []
+    for i in indices:
+        m = f == i
+        out.append(Detections(kp[m], conf[m], layout, index=int(i)))
+    return KeypointSequence(out, layout, str(p), fps=fps)
+
+
+def open_keypoints(path: str | Path) -> KeypointSequence:
+    """Read any supported keypoint input: an OpenPose folder, a COCO results .json, or a wtrack .npz."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"{p}: no such file or folder")
+    if p.is_dir():
+        return read_openpose(p)
+    if p.suffix.lower() == ".npz":
+        return read_npz(p)
+    if p.suffix.lower() == ".json":
+        if p.name.endswith("_keypoints.json"):
+            raise ValueError(f"{p}: an OpenPose frame file; pass its folder instead")
+        return read_coco_results(p)
+    raise ValueError(f"{p}: unknown keypoint input (an OpenPose folder, a COCO results .json or a wtrack .npz)")

@@ -1,0 +1,175 @@
+"""The main job, shared by ``wtrack track`` and ``wtrack demo``: frames → detections → tracker → exports."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .export import PreviewWriter, check_writable, to_bvh, to_json, to_usd
+from .record import Recording
+from .tracker import Tracker
+from .types import Detections
+
+
+@dataclass
+class Outputs:
+    """Where results go; None skips that output."""
+
+    json: Path | None = None
+    usd: Path | None = None
+    bvh: Path | None = None
+    preview: Path | None = None
+    preview_size: tuple[int, int] | None = None
+
+    def check(self) -> None:
+        """Refuse unwritable outputs before any work is done."""
+        for p in (self.json, self.usd, self.preview):
+            if p is not None:
+                check_writable(p)
+        if self.usd is not None and Path(self.usd).suffix.lower() not in (".usda", ".usdc", ".usd"):
+            raise ValueError(f"{self.usd}: USD output needs a .usda, .usdc or .usd extension")
+        if self.preview is not None and Path(self.preview).suffix.lower() not in (".mp4", ".avi"):
+            raise ValueError(f"{self.preview}: preview output needs an .mp4 or .avi extension")
+        if self.bvh is not None:
+            check_writable(self.bvh, directory=True)
+
+
+@dataclass
+class Summary:
+    """What a run did; ms figures are medians over frames."""
+
+    frames: int = 0
+    ids: list[int] = field(default_factory=list)
+    max_persons: int = 0
+    detect_ms: float | None = None
+    fit_ms: float = 0.0
+    written: list[str] = field(default_factory=list)
+    interrupted: bool = False
+
+    def lines(self) -> list[str]:
+        out = [
+            f"frames: {self.frames}",
+            f"persons: up to {self.max_persons} at once, {len(self.ids)} track ids"
+            + (f" ({', '.join(map(str, self.ids[:20]))}{', ...' if len(self.ids) > 20 else ''})" if self.ids else ""),
+        ]
+        if self.detect_ms is not None:
+            out.append(f"detection: {self.detect_ms:.1f} ms per frame")
+        out.append(f"fitting: {self.fit_ms:.2f} ms per frame")
+        out += [f"wrote {w}" for w in self.written]
+        return out
+
+
+class Progress:
+    """A plain progress bar on stderr (a line every 10% when stderr is not a terminal)."""
+
+    def __init__(self, total: int | None, label: str = "tracking", enabled: bool = True) -> None:
+        self.total, self.label, self.enabled = total, label, enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self._last_decile = -1
+
+    def update(self, done: int, persons: int) -> None:
+        if not self.enabled:
+            return
+        rate = done / max(time.perf_counter() - self.t0, 1e-9)
+        if self.total:
+            frac = min(done / self.total, 1.0)
+            bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+            text = f"{self.label} [{bar}] {done}/{self.total} frames, {persons} persons, {rate:.1f} fps"
+            decile = int(frac * 10)
+        else:
+            text = f"{self.label}: {done} frames, {persons} persons, {rate:.1f} fps"
+            decile = done // 100
+        if self.tty:
+            sys.stderr.write("\r" + text)
+            sys.stderr.flush()
+        elif decile != self._last_decile:
+            self._last_decile = decile
+            sys.stderr.write(text + "\n")
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+
+
+def run(
+    tracker: Tracker,
+    frames: Iterable[tuple[Detections, np.ndarray | None, float | None]],
+    fps: float,
+    outputs: Outputs,
+    *,
+    total: int | None = None,
+    progress: bool = True,
+    on_frame=None,
+) -> tuple[Summary, Recording]:
+    """Track every frame and write the outputs.
+
+    Args:
+        frames: yields (detections with ``index``, the BGR image or None, detection ms or None).
+        on_frame: optional callback(detections, states) per frame (the demo scores itself with it).
+    Returns:
+        the summary and the recording. Ctrl-C stops reading; what was tracked so far is still written.
+    """
+    outputs.check()
+    rec = Recording.for_tracker(tracker, fps)
+    cam = tracker.camera
+    preview = None
+    if outputs.preview is not None:
+        size = outputs.preview_size or (cam.width or 1280, cam.height or 720)
+        preview = PreviewWriter(outputs.preview, rec, size)
+    summary = Summary()
+    det_ms, fit_ms = [], []
+    bar = Progress(total, enabled=progress)
+    ids: set[int] = set()
+    try:
+        try:
+            for n, (det, image, d_ms) in enumerate(_frames(frames)):
+                t = time.perf_counter()
+                states = tracker.update(det)
+                fit_ms.append((time.perf_counter() - t) * 1e3)
+                if d_ms is not None:
+                    det_ms.append(d_ms)
+                rec.add(det.index if det.index is not None else n, states)
+                if preview is not None:
+                    preview.write(image, states)
+                if on_frame is not None:
+                    on_frame(det, states)
+                ids.update(s.id for s in states)
+                summary.max_persons = max(summary.max_persons, sum(s.status.value != "lost" for s in states))
+                summary.frames = n + 1
+                bar.update(n + 1, len(states))
+        except KeyboardInterrupt:
+            summary.interrupted = True
+        finally:
+            bar.close()
+        summary.ids = sorted(ids)
+        summary.fit_ms = float(np.median(fit_ms)) if fit_ms else 0.0
+        summary.detect_ms = float(np.median(det_ms)) if det_ms else None
+        if preview is not None:
+            preview.close()
+            summary.written.append(f"preview {outputs.preview}")
+            preview = None
+        stats = {"summary": {"frames": summary.frames, "fit_ms": summary.fit_ms, "detect_ms": summary.detect_ms}}
+        if outputs.json is not None:
+            to_json(rec, outputs.json, extra=stats)
+            summary.written.append(f"JSON {outputs.json}")
+        if outputs.usd is not None:
+            to_usd(rec, outputs.usd)
+            summary.written.append(f"USD {outputs.usd}")
+        if outputs.bvh is not None:
+            paths = to_bvh(rec, outputs.bvh)
+            summary.written.append(f"BVH {outputs.bvh}/ ({len(paths)} files)")
+    except BaseException:
+        if preview is not None:
+            preview.abort()
+        raise
+    return summary, rec
+
+
+def _frames(frames) -> Iterator:
+    yield from frames
