@@ -80,7 +80,8 @@ def _device(name: str) -> str:
     try:
         wp.get_device(name)
     except Exception:
-        raise UsageError(f"--device {name}: Warp finds no such device (available: {', '.join(d.alias for d in wp.get_devices())})") from None  # fmt: skip
+        known = ", ".join(d.alias for d in wp.get_devices())
+        raise UsageError(f"--device {name}: Warp finds no such device (available: {known})") from None
     return name
 
 
