@@ -14,7 +14,7 @@ from __future__ import annotations
 import warp as wp
 
 from .fk import forward_kinematics
-from .jacobian import point_dof_derivative
+from .jacobian import bone_world, point_dof_derivative
 from .math import project_jacobian_u, project_jacobian_v, project_point
 from .projection import keypoint_world, project_keypoints
 from .types import Data, Model
@@ -127,6 +127,7 @@ def _energy_gradient(
     joint_parent: wp.array[int],
     joint_dof_start: wp.array[int],
     joint_dof_count: wp.array[int],
+    joint_scale_dof: wp.array[int],
     dof_kind: wp.array[int],
     dof_lower: wp.array[float],
     dof_upper: wp.array[float],
@@ -178,6 +179,10 @@ def _energy_gradient(
                     d = start + i
                     dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
                     grad_out[p, d] = grad_out[p, d] + de[0] * wp.dot(ju, dx) + de[1] * wp.dot(jv, dx)
+                sd = joint_scale_dof[j]
+                if sd >= 0:
+                    bw = bone_world(p, j, sd, joint_parent, dof, joint_pos)
+                    grad_out[p, sd] = grad_out[p, sd] + de[0] * wp.dot(ju, bw) + de[1] * wp.dot(jv, bw)
                 j = joint_parent[j]
 
 
@@ -191,6 +196,7 @@ def energy_gradient(model: Model, data: Data, w_limit: float, grad_out: wp.array
             model.joint_parent,
             model.joint_dof_start,
             model.joint_dof_count,
+            model.joint_scale_dof,
             model.dof_kind,
             model.dof_lower,
             model.dof_upper,

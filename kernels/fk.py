@@ -14,6 +14,7 @@ def fk_person(
     joint_parent: wp.array[int],
     joint_dof_start: wp.array[int],
     joint_dof_count: wp.array[int],
+    joint_scale_dof: wp.array[int],
     dof_axis: wp.array[wp.vec3],
     # Data in:
     bone_offset: wp.array2d[wp.vec3],
@@ -42,7 +43,11 @@ def fk_person(
             count = count - 3
         else:
             rot = joint_rot_out[p, par]
-            pos = joint_pos_out[p, par] + wp.quat_rotate(rot, bone_offset[p, j])
+            bone = bone_offset[p, j]
+            sd = joint_scale_dof[j]
+            if sd >= 0:
+                bone = bone * (1.0 + dof[p, sd])
+            pos = joint_pos_out[p, par] + wp.quat_rotate(rot, bone)
         # At most three rotations per joint: unrolled so the tape sees no loop-carried variable.
         for k in range(wp.static(3)):
             if k < count:
@@ -61,6 +66,7 @@ def _fk(
     joint_parent: wp.array[int],
     joint_dof_start: wp.array[int],
     joint_dof_count: wp.array[int],
+    joint_scale_dof: wp.array[int],
     dof_axis: wp.array[wp.vec3],
     # Data in:
     active: wp.array[int],
@@ -81,6 +87,7 @@ def _fk(
         joint_parent,
         joint_dof_start,
         joint_dof_count,
+        joint_scale_dof,
         dof_axis,
         bone_offset,
         root_base,
@@ -105,6 +112,7 @@ def forward_kinematics(model: Model, data: Data, dof: wp.array | None = None) ->
             model.joint_parent,
             model.joint_dof_start,
             model.joint_dof_count,
+            model.joint_scale_dof,
             model.dof_axis,
             data.active,
             data.bone_offset,

@@ -1,7 +1,8 @@
 """Analytic Jacobian of the reprojection residuals with respect to every degree of freedom.
 
 For a rotation DOF with camera-frame axis a and pivot c, a point x below it moves as dx/dθ = a × (x − c); for a
-root translation, dx/dt = a. The chain rule through the pinhole projection gives the 2 rows per keypoint.
+root translation, dx/dt = a; for a segment scale, every bone of the group on the point's chain adds its unit-scale
+vector. The chain rule through the pinhole projection gives the 2 rows per keypoint.
 """
 
 from __future__ import annotations
@@ -23,18 +24,28 @@ def point_dof_derivative(d: int, x: wp.vec3, dof_kind: wp.array[int], axis_w: wp
     return wp.cross(axis_w, x - pivot_w)
 
 
+@wp.func
+def bone_world(
+    p: int, j: int, sd: int, joint_parent: wp.array[int], dof: wp.array2d[float], joint_pos: wp.array2d[wp.vec3]
+) -> wp.vec3:
+    """d(joint j and everything below it)/d(scale θ_sd) [m]: the bone ending at j at unit scale, camera frame."""
+    return (joint_pos[p, j] - joint_pos[p, joint_parent[j]]) / (1.0 + dof[p, sd])
+
+
 @wp.kernel
 def _residual_jacobian(
     # Model:
     joint_parent: wp.array[int],
     joint_dof_start: wp.array[int],
     joint_dof_count: wp.array[int],
+    joint_scale_dof: wp.array[int],
     dof_kind: wp.array[int],
     kp_joint: wp.array[int],
     # Data in:
     active: wp.array[int],
     kp_offset: wp.array2d[wp.vec3],
     camera: wp.array[wp.vec4],
+    dof: wp.array2d[float],
     joint_pos: wp.array2d[wp.vec3],
     joint_rot: wp.array2d[wp.quat],
     dof_axis_w: wp.array2d[wp.vec3],
@@ -59,6 +70,11 @@ def _residual_jacobian(
             dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
             jac_out[p, 2 * k, d] = wp.dot(ju, dx)
             jac_out[p, 2 * k + 1, d] = wp.dot(jv, dx)
+        sd = joint_scale_dof[j]
+        if sd >= 0:
+            bw = bone_world(p, j, sd, joint_parent, dof, joint_pos)
+            jac_out[p, 2 * k, sd] = jac_out[p, 2 * k, sd] + wp.dot(ju, bw)
+            jac_out[p, 2 * k + 1, sd] = jac_out[p, 2 * k + 1, sd] + wp.dot(jv, bw)
         j = joint_parent[j]
 
 
@@ -78,11 +94,13 @@ def residual_jacobian(model: Model, data: Data, jac_out: wp.array) -> None:
             model.joint_parent,
             model.joint_dof_start,
             model.joint_dof_count,
+            model.joint_scale_dof,
             model.dof_kind,
             model.kp_joint,
             data.active,
             data.kp_offset,
             data.camera,
+            data.dof,
             data.joint_pos,
             data.joint_rot,
             data.dof_axis_w,

@@ -19,15 +19,17 @@ import warp as wp
 
 from .energy import limit_violation
 from .fk import fk_person
-from .jacobian import point_dof_derivative
+from .jacobian import bone_world, point_dof_derivative
 from .math import project_jacobian_u, project_jacobian_v, project_point
 from .projection import keypoint_world
-from .types import DOF_TRANSLATION, Data, Model, SolveParams
+from .types import DOF_SCALE, DOF_TRANSLATION, Data, Model, SolveParams
 
 MAX_STEP_ROT = wp.constant(0.6)
 """Largest change of a rotation DOF in one LM step [rad]."""
 MAX_STEP_TRANS = wp.constant(0.5)
 """Largest change of a root translation in one LM step [m]."""
+MAX_STEP_SCALE = wp.constant(0.05)
+"""Largest change of a segment scale in one LM step."""
 # Forward-only: the solver is never differentiated, which halves the compile time.
 wp.set_module_options({"enable_backward": False})
 
@@ -103,6 +105,7 @@ def build_normal_equations(
     joint_parent: wp.array[int],
     joint_dof_start: wp.array[int],
     joint_dof_count: wp.array[int],
+    joint_scale_dof: wp.array[int],
     dof_kind: wp.array[int],
     dof_lower: wp.array[float],
     dof_upper: wp.array[float],
@@ -153,6 +156,14 @@ def build_normal_equations(
                     dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
                     jac_idx[p, n] = d
                     jac_row[p, n] = wp.vec2(wp.dot(ju, dx), wp.dot(jv, dx))
+                    n += 1
+                sd = joint_scale_dof[j]
+                if sd >= 0:
+                    # A scale shared by several bones of this chain appears once per bone; the rank-2 update
+                    # below sums the entries, which adds their columns.
+                    bw = bone_world(p, j, sd, joint_parent, dof, joint_pos)
+                    jac_idx[p, n] = sd
+                    jac_row[p, n] = wp.vec2(wp.dot(ju, bw), wp.dot(jv, bw))
                     n += 1
                 j = joint_parent[j]
             for a in range(n):
@@ -245,6 +256,7 @@ def _solve(
     joint_parent: wp.array[int],
     joint_dof_start: wp.array[int],
     joint_dof_count: wp.array[int],
+    joint_scale_dof: wp.array[int],
     dof_kind: wp.array[int],
     dof_axis: wp.array[wp.vec3],
     dof_lower: wp.array[float],
@@ -294,8 +306,8 @@ def _solve(
     for it in range(iterations + 1):
         s = annealed_sigma(it, iterations, sigma_start[p], sigma[p])
         fk_person(
-            p, joint_parent, joint_dof_start, joint_dof_count, dof_axis, bone_offset, root_base, dof,
-            joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w,
+            p, joint_parent, joint_dof_start, joint_dof_count, joint_scale_dof, dof_axis, bone_offset, root_base,
+            dof, joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w,
         )  # fmt: skip
         prior = person_residuals(
             p, w_limit, w_pose, dof_lower, dof_upper, dof_smooth, dof_prior, kp_joint, kp_offset, camera, obs_px,
@@ -323,7 +335,8 @@ def _solve(
             break
         if accept:
             build_normal_equations(
-                p, s, w_limit, w_pose, joint_parent, joint_dof_start, joint_dof_count, dof_kind, dof_lower,
+                p, s, w_limit, w_pose, joint_parent, joint_dof_start, joint_dof_count, joint_scale_dof, dof_kind,
+                dof_lower,
                 dof_upper, dof_smooth, dof_prior, kp_joint, kp_offset, camera, obs_px, obs_w, smooth_w, dof, dof_pred,
                 joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w, hess, grad, jac_idx, jac_row,
             )  # fmt: skip
@@ -335,16 +348,21 @@ def _solve(
                 cap = MAX_STEP_ROT
                 if dof_kind[d] == DOF_TRANSLATION:
                     cap = MAX_STEP_TRANS
+                elif dof_kind[d] == DOF_SCALE:
+                    cap = MAX_STEP_SCALE
                 dof[p, d] = wp.clamp(best[p, d] + wp.clamp(step[p, d], -cap, cap), dof_lower[d], dof_upper[d])
         else:
             for d in range(D):
-                dof[p, d] = best[p, d] - ga_step * grad[p, d] / (hess[p, d, d] + DAMPING_ABS)
+                theta = best[p, d] - ga_step * grad[p, d] / (hess[p, d, d] + DAMPING_ABS)
+                if dof_kind[d] == DOF_SCALE:  # segment scales stay inside their bounds
+                    theta = wp.clamp(theta, dof_lower[d], dof_upper[d])
+                dof[p, d] = theta
     f_best = data_cost(p, sigma[p], obs_w, best_r2) + prior_best
     # Leave the best pose, with its FK, reprojection and energy.
     for d in range(D):
         dof[p, d] = best[p, d]
     fk_person(
-        p, joint_parent, joint_dof_start, joint_dof_count, dof_axis, bone_offset, root_base, dof,
+        p, joint_parent, joint_dof_start, joint_dof_count, joint_scale_dof, dof_axis, bone_offset, root_base, dof,
         joint_pos_out, joint_rot_out, dof_axis_w, dof_pivot_w,
     )  # fmt: skip
     finish_person(p, f_best, kp_joint, kp_offset, camera, obs_w, joint_pos_out, joint_rot_out, kp_px_out, energy_out)
@@ -366,6 +384,7 @@ def _launch_solve(model: Model, data: Data, params: SolveParams, use_lm: bool) -
             model.joint_parent,
             model.joint_dof_start,
             model.joint_dof_count,
+            model.joint_scale_dof,
             model.dof_kind,
             model.dof_axis,
             model.dof_lower,

@@ -1,8 +1,9 @@
 """Model (the kinematic tree, shared by all persons) and Data (per-person state and scratch) for the kernels.
 
 Sizes: ``P`` person capacity, ``J`` joints, ``D`` degrees of freedom, ``K`` keypoints of the active layout.
-The root is joint 0; its first three DOFs are translations along the camera axes [m], every other DOF is a
-rotation [rad] about a unit axis of its joint's parent frame, applied in DOF order.
+The root is joint 0; its first three DOFs are translations along the camera axes [m]; joint DOFs are rotations
+[rad] about a unit axis of the joint's parent frame, applied in DOF order; segment-scale DOFs θ make the bones of
+their group (1 + θ) times their rest length.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import warp as wp
 
 DOF_ROTATION = 0
 DOF_TRANSLATION = 1
+DOF_SCALE = 2
 
 
 @dataclass
@@ -23,8 +25,9 @@ class Model:
     Attributes:
         joint_parent: parent joint, -1 for the root, shape [J], int.
         joint_dof_start: first DOF of each joint, shape [J], int.
-        joint_dof_count: number of DOFs of each joint, shape [J], int.
-        dof_kind: DOF_ROTATION or DOF_TRANSLATION, shape [D], int.
+        joint_dof_count: number of rotation/translation DOFs of each joint, shape [J], int.
+        joint_scale_dof: the scale DOF of the bone ending at each joint, -1 for none, shape [J], int.
+        dof_kind: DOF_ROTATION, DOF_TRANSLATION or DOF_SCALE, shape [D], int.
         dof_axis: rotation axis in the parent frame (translations: camera axis), shape [D], vec3.
         dof_lower: lower limit [rad or m], shape [D], float.
         dof_upper: upper limit [rad or m], shape [D], float.
@@ -36,6 +39,7 @@ class Model:
     joint_parent: wp.array
     joint_dof_start: wp.array
     joint_dof_count: wp.array
+    joint_scale_dof: wp.array
     dof_kind: wp.array
     dof_axis: wp.array
     dof_lower: wp.array
@@ -151,6 +155,7 @@ def make_model(
     dof_smooth: np.ndarray,
     kp_joint: np.ndarray,
     dof_prior: np.ndarray | None = None,
+    joint_scale_dof: np.ndarray | None = None,
     device: wp.context.Devicelike = None,
 ) -> Model:
     """Build a Model on ``device`` from NumPy arrays (shapes as in :class:`Model`)."""
@@ -167,6 +172,10 @@ def make_model(
         joint_parent=arr(parent, wp.int32),
         joint_dof_start=arr(np.asarray(joint_dof_start, np.int32), wp.int32),
         joint_dof_count=arr(np.asarray(joint_dof_count, np.int32), wp.int32),
+        joint_scale_dof=arr(
+            np.asarray(joint_scale_dof if joint_scale_dof is not None else np.full(len(parent), -1), np.int32),
+            wp.int32,
+        ),
         dof_kind=arr(np.asarray(dof_kind, np.int32), wp.int32),
         dof_axis=arr(np.asarray(dof_axis, np.float32).reshape(-1, 3), wp.vec3),
         dof_lower=arr(np.asarray(dof_lower, np.float32), wp.float32),

@@ -39,8 +39,9 @@ def fk(skel, dof: np.ndarray, bone_offset: np.ndarray, root_base: np.ndarray) ->
             start, count = start + 3, count - 3
         else:
             r = rot[par]
-            x = pos[par] + r @ bone_offset[j]
-        for d in range(start, start + count):
+            sd = skel.joint_scale_dof[j]
+            x = pos[par] + r @ (bone_offset[j] * (1.0 + (dof[sd] if sd >= 0 else 0.0)))
+        for d in range(start, start + count):  # rotations only: scale DOFs live at the end
             r = r @ axis_angle_matrix(skel.dof_axis[d], dof[d])
         pos[j], rot[j] = x, r
     return pos, rot

@@ -15,6 +15,8 @@ from wtrack.kernels import (
     residual_jacobian,
 )
 
+from wtrack.slots import smooth_weights
+
 from . import reference as ref
 from .helpers import CAMERA, batch, set_observations
 
@@ -99,7 +101,7 @@ def _fd_energy_gradient(skel, data, w_limit):
         r2 = np.sum((px - obs[p]) ** 2, axis=1)
         fit = np.sum(conf[p] * np.exp(-r2 / sig[p] ** 2))
         v = np.maximum(dof - skel.dof_upper, 0) + np.minimum(dof - skel.dof_lower, 0)
-        smooth = np.where(skel.dof_kind == 1, 1 / 0.1**2, 1.0)
+        smooth = smooth_weights(skel)
         return fit - w_limit * np.sum(v * v) - sw[p] * np.sum(smooth * (dof - pred[p]) ** 2)
 
     g = np.zeros_like(dof0)

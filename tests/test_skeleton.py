@@ -24,13 +24,16 @@ def human_doc():
 
 
 def test_default_skeleton_size():
-    """The default human skeleton has the paper's size: 26 joints, 25 bones, 40-55 DOFs."""
+    """The default human skeleton has the paper's size: 26 joints, 25 bones, 40-55 joint DOFs, plus segment scales."""
     skel = load_skeleton()
     assert skel.joint_count == 26
     assert int(np.sum(skel.bone_lengths() > 0)) == 25
-    assert 40 <= skel.dof_count <= 55
+    assert 40 <= skel.joint_dof_total <= 55
     assert skel.joint_parent[0] == -1 and np.all(skel.joint_parent[1:] < np.arange(1, 26))
-    assert sum(DOF_TYPES[t] for t in skel.joint_dof_type) == skel.dof_count
+    assert sum(DOF_TYPES[t] for t in skel.joint_dof_type) == skel.joint_dof_total
+    assert skel.dof_count - skel.joint_dof_total == 9  # scale groups, each bounded
+    scaled = skel.joint_scale_dof >= 0
+    assert scaled.sum() == 25 and np.all(skel.dof_upper[skel.joint_dof_total :] < 0.5)
 
 
 def test_rest_pose_is_one_stature_tall():

@@ -246,6 +246,18 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_demo)
 
+    e = sub.add_parser("eval", help="accuracy on motion-capture scenes, configurations side by side")
+    e.add_argument("--shared", default=str(Path(__file__).resolve().parents[1] / ".." / "shared"),
+                   help="the shared/ folder holding data/mocap")  # fmt: skip
+    e.add_argument("--out", default="eval_out", help="where eval.md and eval.json go")
+    e.add_argument("--quick", action="store_true", help="2 scenes, 60 frames, realistic noise, 2 configurations")
+    e.add_argument("--scenes", help="comma-separated: walk,salsa,cross4,enter6,crowd8")
+    e.add_argument("--noise", help="comma-separated: none,low,realistic")
+    e.add_argument("--configs", help="semicolon-separated configuration names")
+    e.add_argument("--frames", type=int, help="frames per scene")
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(func=lambda a: __import__("wtrack.eval.runner", fromlist=["main"]).main(a))
+
     m = sub.add_parser("models", help="where compatible pose models come from; download one into the cache")
     m.add_argument("action", nargs="?", choices=["list", "download"], default="list")
     m.add_argument("url", nargs="?")

@@ -25,14 +25,22 @@ class TrackerConfig:
     """Weight w_L of the joint-limit term E_L (paper: 0.1)."""
     w_smooth: float = 0.5
     """Weight w_A of the smoothness term E_A against the constant-velocity prediction (paper: 0.05)."""
-    w_pose: float = 0.01
+    w_pose: float = 1.0
     """Weight w_P of a weak pull of every joint angle toward the rest pose (not in the paper: 0 there). It keeps
     weakly observed angles (depth-ambiguous bends, twists) from drifting under detector noise."""
+    adapt_segments: bool = True
+    """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
+    time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table
+    means by 5–15% per segment, and a monocular fit otherwise absorbs the mismatch by tilting limbs in depth."""
+    scale_prior_sd: float = 0.08
+    """Standard deviation of the prior pulling segment scales to the table (fraction of the table length)."""
+    smooth_scale_step: float = 0.003
+    """Per-frame change of a segment scale that costs as much smoothness as one radian (scales settle slowly)."""
     velocity_damping: float = 1.0
     """Fraction of the last frame's velocity carried into the prediction θ̂ (1 = the paper's constant velocity)."""
     smooth_translation_scale: float = 0.1
     """Root motion [m] that costs as much smoothness as one radian of joint motion."""
-    sigma_fraction: float = 0.08
+    sigma_fraction: float = 0.1
     """σ of the Gaussian fit term (Eq. 5) as a fraction of the person's projected size in pixels."""
     sigma_anneal_new: float = 10.0
     """On a track's first frame σ starts this many times wider and narrows over the first half of iterations."""
@@ -101,6 +109,7 @@ class TrackerConfig:
             w_limit=0.1,
             w_smooth=0.05,
             w_pose=0.0,
+            adapt_segments=False,
             velocity_damping=1.0,
             alpha=0.5,
             max_age=0,

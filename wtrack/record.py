@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import Camera
-from .skeleton import Skeleton
+from .skeleton import DOF_SCALE, Skeleton
 from .types import PersonState
 
 
@@ -98,7 +98,19 @@ class Recording:
         personalised skeleton (constant bone lengths, as BVH and UsdSkel rigs expect). The root is unchanged.
         """
         _, dof, _ = track.arrays()
+        scale = self.skeleton.dof_kind == DOF_SCALE
+        dof = dof.copy()
+        dof[:, scale] = dof[-1, scale]  # the final segment lengths too
         return self.skeleton.forward_kinematics(dof, track.size, track.root_base)
+
+    def bone_offsets(self, track: Track) -> np.ndarray:
+        """The track's final personalised rest bones [m], [J, 3] (size and segment scales)."""
+        skel = self.skeleton
+        off = skel.bone_offsets(track.size)
+        final = np.asarray(track.dof[-1])
+        has = skel.joint_scale_dof >= 0
+        off[has] *= 1.0 + final[skel.joint_scale_dof[has]][:, None]
+        return off
 
     def world_joint_transforms(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """Export-world joint rotations [F, J, 3, 3] (body frames) and positions [F, J, 3] of a track."""

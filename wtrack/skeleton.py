@@ -24,6 +24,8 @@ DOF_TYPES = {"free": 6, "ball": 3, "hinge": 1, "fixed": 0}
 
 DOF_ROTATION = 0
 DOF_TRANSLATION = 1
+DOF_SCALE = 2
+"""A segment scale: the bones of a scale group are (1 + θ) times their table length (θ = 0 is the table)."""
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 _UNLIMITED = 1.0e4  # radians or metres: "no limit" without infinities in the kernels
 
@@ -41,6 +43,7 @@ class Skeleton:
         dof_axis: unit axis in the joint's parent frame (rotations applied in order), shape [dof_count, 3].
         dof_lower, dof_upper: limits [rad] for rotations, ``±1e4`` when unlimited, shape [dof_count].
         joint_dof_start, joint_dof_count: the contiguous DOF range of each joint, shape [joint_count], int32.
+        joint_scale_dof: the scale DOF of the bone ending at each joint, -1 for none, shape [joint_count], int32.
         site_joint: joint whose frame carries each site, shape [site_count], int32.
         site_fraction: site offset in that joint's frame, fractions of size, shape [site_count, 3].
     """
@@ -59,6 +62,7 @@ class Skeleton:
     dof_names: list[str]
     joint_dof_start: np.ndarray
     joint_dof_count: np.ndarray
+    joint_scale_dof: np.ndarray
     site_names: list[str]
     site_joint: np.ndarray
     site_fraction: np.ndarray
@@ -104,6 +108,11 @@ class Skeleton:
         return np.array([self.site_index(s) for s in self.layouts[layout]], dtype=np.int32)
 
     # ---- personalisation ---------------------------------------------------------------------------------------
+    @property
+    def joint_dof_total(self) -> int:
+        """DOFs of the joints (translations and rotations), without the segment scales that follow them."""
+        return int(np.sum(self.dof_kind != DOF_SCALE))
+
     def bone_offsets(self, size: float | np.ndarray) -> np.ndarray:
         """Rest bone offsets [m] for objects of the given size(s) [m].
 
@@ -163,7 +172,8 @@ class Skeleton:
                 start, count = start + 3, count - 3
             else:
                 r = rot[..., par, :, :]
-                x = pos[..., par, :] + np.einsum("...ab,b->...a", r, self.bone_fraction[j]) * size[..., None]
+                scale = size if self.joint_scale_dof[j] < 0 else size * (1.0 + dof[..., self.joint_scale_dof[j]])
+                x = pos[..., par, :] + np.einsum("...ab,b->...a", r, self.bone_fraction[j]) * scale[..., None]
             for d in range(start, start + count):
                 r = r @ axis_angle_to_matrix(self.dof_axis[d], dof[..., d])
             pos[..., j, :] = x
@@ -338,6 +348,35 @@ def _parse(doc: dict, path: str) -> Skeleton:
             dof_names.append(f"{name}.{label}")
         dof_count[i] = len(dof_joint) - dof_start[i]
 
+    joint_scale = np.full(len(names), -1, dtype=np.int32)
+    groups = doc.get("scale_groups", [])
+    if not isinstance(groups, list):
+        raise _fail(path, "scale_groups", "must be a list of {name, joints, range}")
+    for g in groups:
+        if not isinstance(g, dict) or not isinstance(g.get("name"), str):
+            raise _fail(path, "scale_groups", f"each group needs a 'name', got {g!r}")
+        where = f"scale group '{g['name']}'"
+        rng = g.get("range", 0.15)
+        if not isinstance(rng, (int, float)) or not 0 <= rng < 1:
+            raise _fail(path, where, f"range must be a fraction in [0, 1), got {rng!r}")
+        d = len(dof_joint)
+        for jn in g.get("joints", []):
+            if jn not in index:
+                raise _fail(path, where, f"unknown joint '{jn}'")
+            if index[jn] == 0:
+                raise _fail(path, where, "the root has no bone to scale")
+            if joint_scale[index[jn]] >= 0:
+                raise _fail(path, where, f"joint '{jn}' is already in another scale group")
+            joint_scale[index[jn]] = d
+        if not g.get("joints"):
+            raise _fail(path, where, "lists no joints")
+        dof_joint.append(index[g["joints"][0]])
+        dof_kind.append(DOF_SCALE)
+        dof_axis.append(np.zeros(3))
+        dof_lo.append(-float(rng))
+        dof_hi.append(float(rng))
+        dof_names.append(f"scale.{g['name']}")
+
     site_names = list(names)
     site_joint = list(range(len(names)))
     site_frac = [np.zeros(3) for _ in names]
@@ -389,6 +428,7 @@ def _parse(doc: dict, path: str) -> Skeleton:
         dof_names=dof_names,
         joint_dof_start=dof_start,
         joint_dof_count=dof_count,
+        joint_scale_dof=joint_scale,
         site_names=site_names,
         site_joint=np.array(site_joint, dtype=np.int32),
         site_fraction=np.array(site_frac).reshape(-1, 3),

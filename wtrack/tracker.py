@@ -25,7 +25,7 @@ from .config import Solver, TrackerConfig
 from .init import LayoutRoles, facing_bases, group_mean, root_from_torso, size_from_ground
 from .kernels import SolveParams, forward_kinematics, project_keypoints, solve_gradient_ascent, solve_lm
 from .kernels.types import data_arrays
-from .skeleton import Skeleton, load_skeleton
+from .skeleton import DOF_SCALE, Skeleton, load_skeleton
 from .slots import allocate, build_model, person_offsets
 from .types import Detections, PersonState, TrackStatus
 
@@ -61,12 +61,20 @@ class Tracker:
         self.device = wp.get_device(device)
         self.roles = LayoutRoles.build(self.skeleton, layout)
         self.model = build_model(
-            self.skeleton, layout, smooth_translation_scale=self.config.smooth_translation_scale, device=self.device
+            self.skeleton,
+            layout,
+            smooth_translation_scale=self.config.smooth_translation_scale,
+            smooth_scale_step=self.config.smooth_scale_step,
+            w_pose=self.config.w_pose,
+            scale_prior_sd=self.config.scale_prior_sd,
+            adapt_segments=self.config.adapt_segments,
+            device=self.device,
         )
+        self._scale_dofs = self.skeleton.dof_kind == DOF_SCALE
         self.params = SolveParams(
             iterations=self.config.iterations,
             w_limit=self.config.w_limit,
-            w_pose=self.config.w_pose,
+            w_pose=1.0,  # the pose-prior weights are folded into the model's dof_prior
             lm_lambda=self.config.lm_lambda,
             step=self.config.gradient_step,
         )
@@ -296,6 +304,7 @@ class Tracker:
     def _predict(self) -> np.ndarray:
         """Constant-velocity prediction of every slot's pose, [capacity, D]; a lost track's velocity decays."""
         vel = np.where((self.slot_hist_n >= 2)[:, None], self.slot_hist1 - self.slot_hist2, 0.0)
+        vel[:, self._scale_dofs] = 0.0  # segment lengths are constants: predict no change
         decay = np.where(self.slot_tsu > 0, self.config.lost_velocity_decay, self.config.velocity_damping)
         return self.slot_hist1 + vel * decay[:, None]
 

@@ -37,7 +37,7 @@ def bvh_text(recording: Recording, track: Track) -> str:
     """The BVH document of one track (frames from its first to its last)."""
     skel = recording.skeleton
     kids = _children(skel.joint_parent)
-    offsets = skel.bone_offsets(track.size) * CM
+    offsets = recording.bone_offsets(track) * CM
     lines: list[str] = ["HIERARCHY"]
     animated: list[int] = []
 

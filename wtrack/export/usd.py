@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..record import Recording, Track
-from ..skeleton import Skeleton
+from ..skeleton import DOF_SCALE, Skeleton
 from .common import atomic_path
 
 FILM_WIDTH_MM = 36.0
@@ -95,10 +95,14 @@ def _track_world(rec: Recording, track: Track, orient: np.ndarray) -> tuple[np.n
     return np.einsum("fjab,jbc->fjac", rot, orient), pos
 
 
-def _rest_world(skel: Skeleton, size: float, orient: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rest pose standing at the world origin (body up = +Z, facing −Y), oriented joint frames."""
+def _rest_world(
+    skel: Skeleton, size: float, orient: np.ndarray, final_dof: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rest pose (with the track's final segment scales) standing at the world origin (body up = +Z, facing −Y),
+    oriented joint frames."""
     base = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # body (left, up, forward) → world (x, z, −y)
-    dof = np.zeros(skel.dof_count)
+    scale = skel.dof_kind == DOF_SCALE
+    dof = np.where(scale, final_dof, 0.0)
     floor = -min(skel.rest_joint_positions()[:, 1].min(), skel.rest_site_positions()[:, 1].min())
     pos, rot = skel.forward_kinematics(dof, size, np.array([0.0, 0.0, 0.0, 1.0]))
     pos = pos @ base.T + np.array([0.0, 0.0, floor * size])
@@ -144,7 +148,7 @@ def to_usd(recording: Recording, path: str | Path, *, camera: bool = True) -> Pa
             sk = UsdSkel.Skeleton.Define(stage, root.GetPath().AppendChild("Skeleton"))
             sk.CreateJointsAttr(joints)
             sk.CreateJointNamesAttr(Vt.TokenArray(list(skel.joint_names)))
-            rest_rot, rest_pos = _rest_world(skel, track.size, orient)
+            rest_rot, rest_pos = _rest_world(skel, track.size, orient, np.asarray(track.dof[-1]))
             sk.CreateBindTransformsAttr(
                 Vt.Matrix4dArray([_matrix(r, t) for r, t in zip(rest_rot, rest_pos, strict=True)])
             )

@@ -1,0 +1,210 @@
+"""``wtrack eval``: tracker configurations side by side on mocap scenes; a Markdown table and JSON.
+
+wtrack eval [--quick] [--out DIR] [--noise low,realistic] [--scenes walk,salsa,...]
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import TrackerConfig
+from ..skeleton import load_skeleton
+from ..synth import EVAL_JOINTS
+from ..tracker import Tracker
+from .metrics import SequenceScorer
+from .mocap import load_clip
+from .scenes import NoiseModel, Placement, render, scene_camera
+
+MOCAP = "data/mocap"
+CONFIGS = {
+    "default": lambda: TrackerConfig(),
+    "default, no smoothness": lambda: TrackerConfig(w_smooth=0.0),
+    "paper": lambda: TrackerConfig.paper(),
+    "paper, default skeleton": lambda: TrackerConfig.paper(adapt_size=False),
+    "paper, no root localisation": lambda: TrackerConfig.paper(localize_root=False),
+}
+
+
+@dataclass
+class SceneSpec:
+    name: str
+    description: str
+    frames: int
+    build: object  # callable(shared: Path, frames: int) -> (placements, camera)
+
+
+def _clip(shared: Path, rel: str):
+    return load_clip(shared / MOCAP / rel)
+
+
+def _lateral(clip, direction: float, depth: float, x_mid: float, frames: int, start: int = 0) -> Placement:
+    """Place a walking clip so that it travels along ±x (direction = ±1) at ``depth``, mid-way at ``x_mid``."""
+    root = clip.joints[:, 0, :2]
+    n = min(clip.frames, frames)
+    travel = root[n - 1] - root[0]
+    heading = np.arctan2(travel[1], travel[0]) if np.linalg.norm(travel) > 0.2 else 0.0
+    yaw = (0.0 if direction > 0 else np.pi) - heading
+    c, s = np.cos(yaw), np.sin(yaw)
+    mid = np.array([[c, -s], [s, c]]) @ root[n // 2]
+    return Placement(clip, yaw=yaw, shift=(x_mid - mid[0], depth - mid[1]), start=start)
+
+
+def _static(clip, depth: float, x: float, facing: float, start: int = 0, loop: bool = True) -> Placement:
+    """Place a clip (dance, kick...) centred at (x, depth), its first-frame facing turned by ``facing``."""
+    root = clip.joints[:, 0, :2].mean(0)
+    c, s = np.cos(facing), np.sin(facing)
+    mid = np.array([[c, -s], [s, c]]) @ root
+    return Placement(clip, yaw=facing, shift=(x - mid[0], depth - mid[1]), start=start, loop=loop)
+
+
+def _scene_walk(shared, frames):
+    clip = _clip(shared, "bandai_namco_ccbync/dataset-2_walk_normal_001.bvh")
+    return [_lateral(clip, 1, 5.5, 0.0, frames)], scene_camera(1.6, 8.0)
+
+
+def _scene_salsa(shared, frames):
+    a = _clip(shared, "cmu_salsa_pairs_60_61/60_01_scaled.bvh")
+    b = _clip(shared, "cmu_salsa_pairs_60_61/61_01_scaled.bvh")
+    centre = 0.5 * (a.joints[:, 0, :2].mean(0) + b.joints[:, 0, :2].mean(0))
+    yaw = 0.6
+    c, s = np.cos(yaw), np.sin(yaw)
+    mid = np.array([[c, -s], [s, c]]) @ centre
+    shift = (0.0 - mid[0], 4.5 - mid[1])
+    return [Placement(a, yaw, shift, clip_start=60), Placement(b, yaw, shift, clip_start=60)], scene_camera(1.4, 6.0)
+
+
+WALKS = [
+    "bandai_namco_ccbync/dataset-1_walk_normal_001.bvh",
+    "bandai_namco_ccbync/dataset-2_walk_normal_001.bvh",
+    "bandai_namco_ccbync/dataset-2_walk_elderly_001.bvh",
+    "cmu_bvh11_subject131/scaled_131_03.bvh",
+    "bandai_namco_ccbync/dataset-1_walk-left_normal_001.bvh",
+    "bandai_namco_ccbync/dataset-1_run_tired_001.bvh",
+    "cmu_bvh11_subject131/scaled_131_01.bvh",
+    "bandai_namco_ccbync/dataset-1_walk-right_normal_001.bvh",
+]
+
+
+def _scene_cross4(shared, frames):
+    ps = [_lateral(_clip(shared, WALKS[i]), (-1) ** i, d, 0.0, frames) for i, d in enumerate((4.0, 5.3, 6.6, 8.0))]
+    return ps, scene_camera(1.8, 10.0, dist=[-0.08, 0.01, 0.0, 0.0, 0.0])
+
+
+def _scene_enter6(shared, frames):
+    ps = []
+    for i in range(6):
+        clip = _clip(shared, WALKS[i])
+        start = 25 * i
+        p = _lateral(clip, (-1) ** i, 4.5 + 0.8 * i, 0.0, clip.frames, start=start)
+        ps.append(p)
+    return ps, scene_camera(1.5, 6.0)
+
+
+def _scene_crowd8(shared, frames):
+    ps = [
+        _static(_clip(shared, "bandai_namco_ccbync/dataset-1_dance-short_normal_001.bvh"), 4.2, -1.2, -1.4),
+        _static(_clip(shared, "cmu_TMoCo/05_06.bvh"), 5.0, 1.3, 2.0),
+        _static(_clip(shared, "bandai_namco_ccbync/dataset-1_kick_normal_001.bvh"), 6.5, -2.2, -1.0),
+        _static(_clip(shared, "bandai_namco_ccbync/dataset-1_punch_normal_001.bvh"), 7.0, 2.4, 2.5),
+        _lateral(_clip(shared, WALKS[1]), 1, 5.8, 0.0, frames),
+        _lateral(_clip(shared, WALKS[2]), -1, 8.0, 0.0, frames),
+        _static(_clip(shared, "cmu_bvh11_subject131/scaled_131_02.bvh"), 9.0, 0.0, -1.6),
+        _lateral(_clip(shared, WALKS[3]), -1, 3.6, 0.5, frames),
+    ]
+    return ps, scene_camera(2.0, 12.0)
+
+
+SCENES = {
+    "walk": SceneSpec("walk", "one person walking across (Bandai walk)", 240, _scene_walk),
+    "salsa": SceneSpec("salsa", "the two-person CMU salsa couple 60_01/61_01", 300, _scene_salsa),
+    "cross4": SceneSpec("cross4", "4 people crossing in front of each other, lens distortion", 200, _scene_cross4),
+    "enter6": SceneSpec("enter6", "6 people entering and leaving at different times", 300, _scene_enter6),
+    "crowd8": SceneSpec("crowd8", "8 people: dance, kick, punch, walks", 240, _scene_crowd8),
+}
+
+
+def evaluate(scene, cfg: TrackerConfig, device: str | None = None) -> dict:
+    """Track a rendered scene with ``cfg`` and score it."""
+    skel = load_skeleton()
+    tr = Tracker(scene.camera, cfg, layout=scene.layout, device=device)
+    ji = [skel.joint_index(n) for n in EVAL_JOINTS]
+    scorer = SequenceScorer(joints=ji, bones=[(int(skel.joint_parent[j]), j) for j in ji if j > 0 and
+                                              int(skel.joint_parent[j]) in ji], sizes=scene.sizes)  # fmt: skip
+    t = time.perf_counter()
+    for f, det in enumerate(scene.frames):
+        scorer.add(f, scene.truth_joints[f], scene.truth_ids[f], scene.fully_visible[f], tr.update(det))
+    out = scorer.summary()
+    out["ms_per_frame"] = (time.perf_counter() - t) / max(len(scene.frames), 1) * 1e3
+    return out
+
+
+def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: list[str], frames: int | None = None,
+             progress: bool = True, device: str | None = None) -> list[dict]:  # fmt: skip
+    rows = []
+    for sname in scenes:
+        spec = SCENES[sname]
+        n = frames or spec.frames
+        placements, camera = spec.build(shared, n)
+        for noise in noises:
+            scene = render(sname, placements, n, camera, NoiseModel.named(noise), seed=hash((sname, noise)) % 2**31)
+            for cname in configs:
+                t = time.perf_counter()
+                res = evaluate(scene, CONFIGS[cname](), device)
+                res.update(scene=sname, noise=noise, config=cname, frames=n, people=len(placements))
+                rows.append(res)
+                if progress:
+                    print(f"  {sname:7s} {noise:9s} {cname:28s} MPJPE {res.get('mpjpe_mm', float('nan')):6.1f} mm  "
+                          f"PA {res.get('pa_mpjpe_mm', float('nan')):5.1f}  cov {res['coverage'] * 100:5.1f}%  "
+                          f"sw {res['id_switches']}  ({time.perf_counter() - t:.1f} s)", flush=True)  # fmt: skip
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| scene | noise | configuration | MPJPE mm | PA-MPJPE mm | root mm (% depth) | accel mm/f² | bone mm | "
+            "height mm | coverage | false tracks | id switches | ms/frame |")  # fmt: skip
+    lines = [head, "|" + "---|" * 13]
+    for r in rows:
+
+        def g(k, fmt="{:.0f}", r=r):
+            v = r.get(k, float("nan"))
+            return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else fmt.format(v)
+
+        lines.append(
+            f"| {r['scene']} ({r['people']}) | {r['noise']} | {r['config']} | {g('mpjpe_mm')} | {g('pa_mpjpe_mm')} | "
+            f"{g('root_mm')} ({g('root_pct_depth', '{:.1f}')}%) | {g('accel_mm_per_frame2', '{:.1f}')} | "
+            f"{g('bone_mm')} | {g('height_mm')} | {g('coverage', '{:.1%}')} | {g('false_track_rate', '{:.1%}')} | "
+            f"{r['id_switches']} | {g('ms_per_frame', '{:.1f}')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(args) -> int:
+    from ..cli import UsageError
+
+    shared = Path(args.shared).resolve()
+    if not (shared / MOCAP).is_dir():
+        raise UsageError(f"{shared / MOCAP}: motion capture not found (pass --shared PATH to the shared/ folder)")
+    scenes = args.scenes.split(",") if args.scenes else (["walk", "cross4"] if args.quick else list(SCENES))
+    noises = args.noise.split(",") if args.noise else (["realistic"] if args.quick else ["low", "realistic"])
+    configs = args.configs.split(";") if args.configs else (["default", "paper"] if args.quick else list(CONFIGS))
+    for s in scenes:
+        if s not in SCENES:
+            raise UsageError(f"unknown scene '{s}' (known: {', '.join(SCENES)})")
+    for c in configs:
+        if c not in CONFIGS:
+            raise UsageError(f"unknown configuration '{c}' (known: {'; '.join(CONFIGS)})")
+    frames = args.frames or (60 if args.quick else None)
+    t = time.perf_counter()
+    rows = run_eval(shared, scenes=scenes, noises=noises, configs=configs, frames=frames, progress=not args.quiet)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "eval.md").write_text(markdown(rows))
+    (out / "eval.json").write_text(json.dumps(rows, indent=1, default=float))
+    print(markdown(rows))
+    print(f"wrote {out / 'eval.md'} and {out / 'eval.json'} in {time.perf_counter() - t:.0f} s")
+    return 0
