@@ -23,10 +23,11 @@ class TrackerConfig:
     """Fixed solver iterations per frame, for all persons at once."""
     w_limit: float = 1.0
     """Weight w_L of the joint-limit term E_L (paper: 0.1)."""
-    w_smooth: float = 0.5
-    """Weight w_A of the smoothness term E_A against the constant-velocity prediction (paper: 0.05)."""
-    w_pose: float = 1.0
-    """Weight w_P of a weak pull of every joint angle toward the rest pose (not in the paper: 0 there). It keeps
+    w_smooth: float | None = None
+    """Weight w_A of the smoothness term E_A against the constant-velocity prediction (paper: 0.05); None takes
+    the skeleton file's suggestion (human: 0.5), else 0.5."""
+    w_pose: float | None = None
+    """None takes the skeleton file's suggestion (human: 1.0; hand and robot examples: 0.1), else 1.0. Weight w_P of a weak pull of every joint angle toward the rest pose (not in the paper: 0 there). It keeps
     weakly observed angles (depth-ambiguous bends, twists) from drifting under detector noise."""
     adapt_segments: bool = True
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
@@ -80,7 +81,7 @@ class TrackerConfig:
         checks = {
             "iterations": self.iterations >= 0,
             "w_limit": self.w_limit >= 0,
-            "w_smooth": self.w_smooth >= 0,
+            "w_smooth": self.w_smooth is None or self.w_smooth >= 0,
             "smooth_translation_scale": self.smooth_translation_scale > 0,
             "sigma_fraction": self.sigma_fraction > 0,
             "sigma_anneal_new": self.sigma_anneal_new >= 1,
@@ -91,7 +92,7 @@ class TrackerConfig:
             "capacity": self.capacity >= 1,
             "lost_velocity_decay": 0 <= self.lost_velocity_decay <= 1,
             "velocity_damping": 0 <= self.velocity_damping <= 1,
-            "w_pose": self.w_pose >= 0,
+            "w_pose": self.w_pose is None or self.w_pose >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -116,6 +117,15 @@ class TrackerConfig:
             depth_fraction=0.3,
         )
         return replace(base, **overrides)
+
+    def resolved(self, skeleton) -> TrackerConfig:
+        """This config with the prior weights left as None filled from the skeleton file (or the defaults)."""
+        t = getattr(skeleton, "tracking", {}) or {}
+        return replace(
+            self,
+            w_pose=self.w_pose if self.w_pose is not None else t.get("w_pose", 1.0),
+            w_smooth=self.w_smooth if self.w_smooth is not None else t.get("w_smooth", 0.5),
+        )
 
     def replace(self, **changes) -> TrackerConfig:
         return replace(self, **changes)

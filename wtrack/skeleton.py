@@ -73,6 +73,8 @@ class Skeleton:
     size_max: float = 10.0
     init: dict = field(default_factory=dict)
     sources: dict = field(default_factory=dict)
+    tracking: dict = field(default_factory=dict)
+    """Suggested tracker settings for this object (``w_pose``, ``w_smooth``); TrackerConfig values override."""
 
     # ---- sizes -------------------------------------------------------------------------------------------------
     @property
@@ -236,6 +238,19 @@ def load_skeleton(source: str | Path | dict | None = None) -> Skeleton:
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
     return _parse(doc, path)
+
+
+def _tracking(section, path: str) -> dict:
+    if not isinstance(section, dict):
+        raise _fail(path, "tracking", "must be an object")
+    out = {}
+    for key in ("w_pose", "w_smooth"):
+        if key in section:
+            v = section[key]
+            if not isinstance(v, (int, float)) or not v >= 0:
+                raise _fail(path, f"tracking.{key}", f"must be a number >= 0, got {v!r}")
+            out[key] = float(v)
+    return out
 
 
 def _parse(doc: dict, path: str) -> Skeleton:
@@ -439,6 +454,7 @@ def _parse(doc: dict, path: str) -> Skeleton:
         size_max=float(size.get("max", 10.0 * size_default)),
         init=init,
         sources=doc.get("sources", {}),
+        tracking=_tracking(doc.get("tracking", {}), path),
     )
 
 

@@ -205,3 +205,77 @@ def make_scene(
         scene.truth_joints.append(truth)
         scene.fully_visible.append(full)
     return scene
+
+
+def random_motion(skel: Skeleton, frames: int, fps: float, rng: np.random.Generator, amplitude: float = 0.5,
+                  skip: tuple[int, ...] = ()) -> np.ndarray:  # fmt: skip
+    """Smooth joint-angle trajectories [frames, D] for any skeleton: a few sinusoids per DOF inside its limits.
+
+    Root DOFs and segment scales stay 0 (the caller places the root); ``amplitude`` caps each angle's swing [rad].
+    """
+    from .skeleton import DOF_ROTATION
+
+    D = skel.dof_count
+    t = np.arange(frames)[:, None] / fps
+    dof = np.zeros((frames, D))
+    joint_rot = (skel.dof_joint > 0) & (skel.dof_kind == DOF_ROTATION)
+    for d in np.nonzero(joint_rot)[0]:
+        if d in skip:
+            continue
+        lo, hi = max(skel.dof_lower[d], -amplitude), min(skel.dof_upper[d], amplitude)
+        if hi <= lo:
+            continue
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        f = rng.uniform(0.2, 0.8, 2)
+        ph = rng.uniform(0, 2 * np.pi, 2)
+        wave = 0.6 * np.sin(2 * np.pi * f[0] * t[:, 0] + ph[0]) + 0.4 * np.sin(2 * np.pi * f[1] * t[:, 0] + ph[1])
+        dof[:, d] = mid + half * wave
+    return dof
+
+
+def make_object_scene(
+    skel: Skeleton,
+    layout: str,
+    frames: int,
+    *,
+    size: float | None = None,
+    camera: Camera | None = None,
+    depth: float | None = None,
+    fps: float = 30.0,
+    noise_px: float = 0.0,
+    amplitude: float = 0.5,
+    generator: Skeleton | None = None,
+    seed: int = 0,
+) -> Scene:
+    """One articulated object (hand, robot, ...) moving randomly in front of a camera without extrinsics.
+
+    The object faces the camera (body +z toward it, +y up) with a slowly wandering root. ``generator`` draws the
+    truth from another skeleton (for instance one with perturbed lengths) while ``skel`` defines the layout.
+    """
+    gen = generator or skel
+    rng = np.random.default_rng(seed)
+    cam = camera or Camera.from_fov(1280, 720, 60.0)
+    size = size or gen.size_default
+    depth = depth or 4.0 * size / np.tan(np.radians(30.0))  # the object spans about a quarter of the image width
+    sites = gen.layout_sites(layout)
+    dof = random_motion(gen, frames, fps, rng, amplitude)
+    t = np.arange(frames) / fps
+    base = Rotation.from_euler("x", np.pi) * Rotation.from_euler("y", 0.0)  # body +y → camera −y, +z → camera −z
+    spec = PersonSpec(size, (0.0, 0.0), (0.0, 0.0))
+    scene = Scene(camera=cam, skeleton=skel, layout=layout, fps=fps, persons=[spec])
+    for f in range(frames):
+        d = dof[f].copy()
+        d[0:3] = [0.1 * size * np.sin(0.7 * t[f]), 0.1 * size * np.cos(0.5 * t[f]), depth]
+        wobble = Rotation.from_euler("yx", [0.35 * np.sin(0.4 * t[f]), 0.2 * np.sin(0.3 * t[f])])
+        q = (base * wobble).as_quat()
+        jp, jr = gen.forward_kinematics(d, size, q)
+        kp = gen.site_positions(jp, jr, size, sites)
+        px = cam.project(kp)
+        if noise_px > 0:
+            px = px + rng.normal(0, noise_px, px.shape)
+        conf = np.where(cam.in_image(px), rng.uniform(0.7, 1.0, len(sites)) if noise_px > 0 else 0.95, 0.0)
+        scene.frames.append(Detections(px[None], conf[None], layout, index=f))
+        scene.truth_ids.append([0])
+        scene.truth_joints.append({0: jp})
+        scene.fully_visible.append({0} if np.all(conf > 0) else set())
+    return scene

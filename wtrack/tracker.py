@@ -53,8 +53,8 @@ class Tracker:
         if not isinstance(camera, Camera):
             raise TypeError(f"camera must be a wtrack.Camera, got {type(camera).__name__}")
         self.camera = camera
-        self.config = config or TrackerConfig()
         self.skeleton = skeleton if isinstance(skeleton, Skeleton) else load_skeleton(skeleton)
+        self.config = (config or TrackerConfig()).resolved(self.skeleton)
         self.layout = layout
         self.kp_sites = self.skeleton.layout_sites(layout)
         self.K = len(self.kp_sites)

@@ -165,9 +165,9 @@ def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: lis
 
 
 def markdown(rows: list[dict]) -> str:
-    head = ("| scene | noise | configuration | MPJPE mm | PA-MPJPE mm | root mm (% depth) | accel mm/f² | bone mm | "
-            "height mm | coverage | false tracks | id switches | ms/frame |")  # fmt: skip
-    lines = [head, "|" + "---|" * 13]
+    head = ("| scene | noise | configuration | MPJPE mm | PA-MPJPE mm | abs. MPJPE mm | root mm (% depth) | "
+            "accel mm/f² | bone mm | height mm | coverage | false tracks | id switches | ms/frame |")  # fmt: skip
+    lines = [head, "|" + "---|" * 14]
     for r in rows:
 
         def g(k, fmt="{:.0f}", r=r):
@@ -176,6 +176,7 @@ def markdown(rows: list[dict]) -> str:
 
         lines.append(
             f"| {r['scene']} ({r['people']}) | {r['noise']} | {r['config']} | {g('mpjpe_mm')} | {g('pa_mpjpe_mm')} | "
+            f"{g('abs_mpjpe_mm')} | "
             f"{g('root_mm')} ({g('root_pct_depth', '{:.1f}')}%) | {g('accel_mm_per_frame2', '{:.1f}')} | "
             f"{g('bone_mm')} | {g('height_mm')} | {g('coverage', '{:.1%}')} | {g('false_track_rate', '{:.1%}')} | "
             f"{r['id_switches']} | {g('ms_per_frame', '{:.1f}')} |"

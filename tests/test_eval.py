@@ -1,0 +1,112 @@
+"""Evaluation: metrics on hand-made cases, the BVH reader, and a small mocap evaluation (CI's version)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from wtrack.eval.metrics import SequenceScorer, mpjpe, pa_mpjpe
+
+from .conftest import shared_path
+
+J = 6
+
+
+def _person(seed=0):
+    return np.random.default_rng(seed).normal(0, 0.3, (J, 3)) + [0, 0, 4.0]
+
+
+def _state(track_id, joints, detection=0, size=1.7):
+    return SimpleNamespace(id=track_id, joints_cam=joints, detection=detection, size=size)
+
+
+def test_zero_error_for_the_truth():
+    """The truth scores zero on every accuracy metric."""
+    sc = SequenceScorer(joints=list(range(J)), bones=[(0, 1), (1, 2)], sizes={0: 1.7})
+    for f in range(5):
+        gt = _person() + [0.01 * f, 0, 0]
+        sc.add(f, {0: gt}, [0], {0}, [_state(7, gt.copy())])
+    s = sc.summary()
+    for k in ("mpjpe_mm", "pa_mpjpe_mm", "abs_mpjpe_mm", "root_mm", "accel_mm_per_frame2", "bone_mm", "height_mm"):
+        assert s[k] == pytest.approx(0.0, abs=1e-9), k
+    assert s["coverage"] == 1.0 and s["id_switches"] == 0 and s["false_track_rate"] == 0.0
+
+
+def test_known_offsets_give_known_errors():
+    """A rigid offset moves only the root error; one joint moved by 12 mm adds 12/J mm of MPJPE."""
+    gt = _person()
+    shifted = gt + [0.03, -0.04, 0.0]  # 50 mm
+    assert mpjpe(shifted, gt) == pytest.approx(0.0, abs=1e-12)
+    sc = SequenceScorer(joints=list(range(J)))
+    sc.add(0, {0: gt}, [0], {0}, [_state(1, shifted)])
+    s = sc.summary()
+    assert s["root_mm"] == pytest.approx(50.0) and s["abs_mpjpe_mm"] == pytest.approx(50.0)
+    one = gt.copy()
+    one[3, 0] += 0.012
+    assert mpjpe(one, gt) * 1e3 == pytest.approx(12.0 / J)
+    rot = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    assert pa_mpjpe(2.0 * gt @ rot.T + 1.0, gt) == pytest.approx(0.0, abs=1e-9)  # similarity removed
+
+
+def test_identity_switch_counted_once_and_coverage():
+    """A person whose track id changes once counts one switch; a missed visible frame lowers coverage."""
+    sc = SequenceScorer(joints=list(range(J)))
+    gt = _person()
+    for f in range(10):
+        states = [] if f == 9 else [_state(1 if f < 5 else 2, gt)]
+        sc.add(f, {0: gt}, [0], {0}, states)
+    s = sc.summary()
+    assert s["id_switches"] == 1
+    assert s["coverage"] == pytest.approx(0.9)
+    assert s["tracks"] == 2
+
+
+def test_false_tracks_are_counted():
+    """A track on a false-positive candidate (truth id -1) counts as a false track."""
+    sc = SequenceScorer(joints=list(range(J)))
+    gt = _person()
+    sc.add(0, {0: gt}, [0, -1], {0}, [_state(1, gt, 0), _state(2, gt, 1)])
+    assert sc.summary()["false_track_rate"] == pytest.approx(0.5)
+
+
+def test_bvh_reader_units_and_axes():
+    """CMU (metres and CMU units) and Bandai (cm) clips read with their units detected, standing on the floor."""
+    from wtrack.eval.mocap import load_clip
+
+    for rel, unit in (("cmu_bvh11_subject131/scaled_131_01.bvh", "m"), ("cmu_bvh11_subject131/131_01.bvh", "cmu"),
+                      ("bandai_namco_ccbync/dataset-1_walk_normal_001.bvh", "cm")):  # fmt: skip
+        clip = load_clip(shared_path("data/mocap/" + rel))
+        assert clip.unit == unit
+        assert 1.2 < clip.stature < 2.1
+        head = clip.joints[:, 4, 2]
+        assert np.nanmin(clip.joints[..., 2]) == pytest.approx(0.0, abs=1e-9)  # the floor
+        assert np.median(head) > 1.0  # upright, Z up
+        assert clip.fps == 30.0
+
+
+def test_bvh_reader_rejects_malformed(tmp_path):
+    """A truncated BVH is a ValueError naming the file."""
+    from wtrack.eval.bvh import read_bvh
+
+    p = tmp_path / "bad.bvh"
+    p.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition "
+                 "Zrotation Xrotation Yrotation\n}\nMOTION\nFrames: 2\nFrame Time: 0.03\n0 0 0 0 0 0\n")  # fmt: skip
+    with pytest.raises(ValueError, match="bad.bvh: malformed BVH"):
+        read_bvh(p)
+
+
+def test_small_mocap_evaluation():
+    """CI's evaluation: a real walk at realistic noise is tracked by one id, fully covered, within bounds."""
+    from wtrack.eval.runner import CONFIGS, SCENES, evaluate
+    from wtrack.eval.scenes import NoiseModel, render
+
+    shared = shared_path("data/mocap").parent.parent
+    placements, camera = SCENES["walk"].build(shared, 90)
+    scene = render("walk", placements, 90, camera, NoiseModel.named("realistic"), seed=3)
+    res = evaluate(scene, CONFIGS["default"]())
+    assert res["persons"] == 1 and res["tracks"] == 1 and res["id_switches"] == 0
+    assert res["coverage"] >= 0.95
+    assert res["mpjpe_mm"] < 120 and res["pa_mpjpe_mm"] < 100
+    assert res["height_mm"] < 100
