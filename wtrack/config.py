@@ -27,8 +27,10 @@ class TrackerConfig:
     """Weight w_A of the smoothness term E_A against the constant-velocity prediction (paper: 0.05); None takes
     the skeleton file's suggestion (human: 0.5), else 0.5."""
     w_pose: float | None = None
-    """None takes the skeleton file's suggestion (human: 1.0; hand and robot examples: 0.1), else 1.0. Weight w_P of a weak pull of every joint angle toward the rest pose (not in the paper: 0 there). It keeps
-    weakly observed angles (depth-ambiguous bends, twists) from drifting under detector noise."""
+    """Weight w_P of a pull of every joint angle (and the root's tilt) toward the rest pose (not in the paper: 0
+    there). It keeps weakly observed angles (depth-ambiguous bends, twists) from drifting under detector noise and
+    from absorbing bone-length mismatch as depth tilt. None takes the skeleton file's suggestion (human: 1.0; the
+    hand and robot-arm examples: 0.1), else 1.0."""
     adapt_segments: bool = True
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table

@@ -129,7 +129,8 @@ def size_from_ground(
         with np.errstate(divide="ignore", invalid="ignore"):
             h = (a * e - b * d) / den
         z_top = hg + h
-        new = z_top / t_frac
+        with np.errstate(divide="ignore", invalid="ignore"):
+            new = z_top / t_frac
         good = ok_pass & np.isfinite(new) & (np.abs(den) > 1e-9)
         size = np.where(good, new, size)
         ok = good
