@@ -248,3 +248,25 @@ def test_lens_distortion_is_removed_before_fitting():
         errs[name] = np.mean(rel[0]) * 1e3
     assert errs["distorted"] <= ROOT_REL_TOL_MM
     assert abs(errs["distorted"] - errs["pinhole"]) < 2.0
+
+
+def test_batch_equals_sequential():
+    """Sequences tracked side by side in one set of arrays give the same ids and joints (1e-4 m) as one by one."""
+    scenes = []
+    for k in range(3):
+        persons = [
+            PersonSpec(1.6 + 0.1 * k, (-2.0, 4.5 + k), (2.0, 5.0 + k), motion="walk", phase=k),
+            PersonSpec(1.75, (1.5, 6.0), (-1.5, 5.5), motion="walk", first=5 * k, last=30 + 5 * k),
+        ]
+        scenes.append(make_scene(persons, 40 + 5 * k, layout="coco17", noise_px=1.5, seed=30 + k))
+    cfg = TrackerConfig()
+    batch = Tracker.batch([s.frames for s in scenes], [s.camera for s in scenes], cfg, layout="coco17")
+    for scene, got in zip(scenes, batch, strict=True):
+        tr = Tracker(scene.camera, cfg, layout="coco17")
+        want = [tr.update(d) for d in scene.frames]
+        assert len(got) == len(want)
+        for g, w in zip(got, want, strict=True):
+            assert [s.id for s in g] == [s.id for s in w]
+            assert [s.status for s in g] == [s.status for s in w]
+            for a, b in zip(g, w, strict=True):
+                np.testing.assert_allclose(a.joints_cam, b.joints_cam, atol=1e-4)

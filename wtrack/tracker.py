@@ -49,6 +49,7 @@ class Tracker:
         skeleton: Skeleton | str | None = None,
         layout: str = "coco17",
         device: str | None = None,
+        _data=None,
     ) -> None:
         if not isinstance(camera, Camera):
             raise TypeError(f"camera must be a wtrack.Camera, got {type(camera).__name__}")
@@ -79,13 +80,17 @@ class Tracker:
             step=self.config.gradient_step,
         )
         self._solve = solve_lm if self.config.solver == Solver.LM else solve_gradient_ascent
-        self._allocate(self.config.capacity)
+        self.use_graphs = True
+        self._ctx = None
+        self._shared = _data is not None  # slots are a view into a batch's arrays: their number is fixed
+        self._allocate(_data.person_capacity if _data is not None else self.config.capacity, _data)
         self.reset()
 
     # ---- slots -----------------------------------------------------------------------------------------------
-    def _allocate(self, capacity: int) -> None:
+    def _allocate(self, capacity: int, data=None) -> None:
         D, J = self.skeleton.dof_count, self.skeleton.joint_count
-        self.data = allocate(self.model, capacity, device=self.device)
+        self.data = data if data is not None else allocate(self.model, capacity, device=self.device)
+        self._graphs: dict = {}  # CUDA graphs hold array pointers: recaptured after every allocation
         self.data.camera.assign(np.tile(self.camera.intrinsics.astype(np.float32), (capacity, 1)))
         self.capacity = capacity
         self.slot_id = np.full(capacity, -1, dtype=np.int64)
@@ -142,6 +147,16 @@ class Tracker:
         if not hasattr(self, "_next_id"):
             self._next_id = 0
 
+    @classmethod
+    def batch(cls, sequences, camera, config=None, **kw):
+        """Track many keypoint sequences side by side in one set of arrays (see :class:`wtrack.batch.BatchTracker`).
+
+        Returns, per sequence, the list of per-frame states; the same as tracking each sequence on its own.
+        """
+        from .batch import BatchTracker
+
+        return BatchTracker.run(sequences, camera, config, **kw)
+
     @property
     def track_count(self) -> int:
         return int(np.sum(self.slot_id >= 0))
@@ -177,60 +192,69 @@ class Tracker:
     # ---- the frame -------------------------------------------------------------------------------------------
     def update(self, detections: Detections) -> list[PersonState]:
         """Track one frame. Returns the state of every live track (new, tracked and lost)."""
-        cfg = self.config
+        if self._begin(detections):
+            self._launch_predict()
+        if self._middle():
+            self._launch_solve()
+        return self._end()
+
+    # The frame in three host phases around two launches, so that a batch driver can run the launches once for
+    # many trackers whose Data are views into one set of arrays (see wtrack.batch).
+    def _begin(self, detections: Detections) -> bool:
+        """Sanitise the candidates and upload the prediction. Returns whether the prediction must be projected."""
         px, conf, score, extent, src = self._prepare(detections)
         sizes_given = detections.size[src] if detections.size is not None else None
-        M = len(px)
         live = np.nonzero(self.slot_id >= 0)[0]
         pred = self._predict()
+        if len(live):
+            self._upload_common(pred, live)
+        self._ctx = dict(px=px, conf=conf, score=score, extent=extent, src=src, sizes=sizes_given, live=live)
+        return len(live) > 0
 
-        matches: list[tuple[int, int]] = []
+    def _middle(self) -> bool:
+        """Associate, spawn, and upload the solve's inputs. Returns whether anything is to be solved."""
+        cfg = self.config
+        c = self._ctx
+        px, conf, score, extent, live = c["px"], c["conf"], c["score"], c["extent"], c["live"]
+        M = len(px)
+        pred = self._predict()
+        matches = np.zeros((0, 2), dtype=np.int64)
         unmatched_det = list(range(M))
         pred_px = None
         if len(live):
-            self._upload_common(pred, live)
-            forward_kinematics(self.model, self.data, dof=self.data.dof_pred)
-            project_keypoints(self.model, self.data)
             pred_px = self.data.kp_px.numpy()
             root_z = np.maximum(pred[live, 2], 0.1)
             track_px = self.camera.focal * self.slot_size[live] / root_z
             cost = association_cost(pred_px[live], track_px, px, conf)
             pairs, unmatched_det, _ = associate(cost, cfg.gate)
+            pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
             # A matched candidate with a very low score counts as a miss (paper §4.3).
-            matches = [(int(live[t]), m) for t, m in pairs if score[m] >= cfg.min_track_score]
-            unmatched_det = sorted(set(unmatched_det) | {m for t, m in pairs if score[m] < cfg.min_track_score})
-
-        new_slots = self._spawn(px, conf, score, unmatched_det, sizes_given)
-        if new_slots:
+            ok = score[pairs[:, 1]] >= cfg.min_track_score
+            matches = np.stack([live[pairs[ok, 0]], pairs[ok, 1]], axis=1)
+            unmatched_det = sorted(set(unmatched_det) | set(pairs[~ok, 1].tolist()))
+        new_slots = np.array(self._spawn(px, conf, score, unmatched_det, c["sizes"]), dtype=np.int64).reshape(-1, 2)
+        if len(new_slots):
             pred = self._predict()  # the spawn may have grown the slot arrays
-
+        solve_pairs = np.concatenate([matches, new_slots])
         solve = np.zeros(self.capacity, dtype=bool)
+        solve[solve_pairs[:, 0]] = True
         det_of_slot = np.full(self.capacity, -1, dtype=np.int64)
-        for s, m in matches:
-            solve[s] = True
-            det_of_slot[s] = m
-        for s, m in new_slots:
-            solve[s] = True
-            det_of_slot[s] = m
+        det_of_slot[solve_pairs[:, 0]] = solve_pairs[:, 1]
+        is_new = np.zeros(self.capacity, dtype=bool)
+        is_new[new_slots[:, 0]] = True
 
-        # Inputs of the batched solve.
         obs = np.zeros((self.capacity, self.K, 2))
         w = np.zeros((self.capacity, self.K))
         sigma = np.full(self.capacity, 10.0)
-        solved = np.nonzero(solve)[0]
+        solved = solve_pairs[:, 0]
         if len(solved):
-            m_idx = det_of_slot[solved]
+            m_idx = solve_pairs[:, 1]
             obs[solved] = px[m_idx]
             w[solved] = conf[m_idx]
             sigma[solved] = np.maximum(cfg.sigma_fraction * extent[m_idx], 1.0)
-        is_new = np.zeros(self.capacity, dtype=bool)
-        for s, _ in new_slots:
-            is_new[s] = True
         sigma_start = np.where(is_new, sigma * cfg.sigma_anneal_new, sigma)
         smooth = np.where(self.slot_hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(is_new[:, None], self.slot_hist1, pred)  # new tracks: their initial pose
-        pred_for_prior = np.where(is_new[:, None], self.slot_hist1, pred)
-
         d = self.data
         d.obs_px.assign(obs.astype(np.float32))
         d.obs_w.assign(w.astype(np.float32))
@@ -238,19 +262,27 @@ class Tracker:
         d.sigma_start.assign(sigma_start.astype(np.float32))
         d.smooth_w.assign(smooth.astype(np.float32))
         d.dof.assign(start.astype(np.float32))
-        d.dof_pred.assign(pred_for_prior.astype(np.float32))
+        d.dof_pred.assign(start.astype(np.float32))
         d.bone_offset.assign(self.slot_bone.astype(np.float32))
         d.kp_offset.assign(self.slot_kpoff.astype(np.float32))
         d.root_base.assign(self.slot_base.astype(np.float32))
         d.active.assign(solve.astype(np.int32))
-        if len(solved):
-            self._solve(self.model, d, self.params)
+        c.update(pred=pred, pred_px=pred_px, matches=matches, solve=solve, det_of_slot=det_of_slot, is_new=is_new,
+                 obs=obs, w=w)  # fmt: skip
+        return bool(len(solved))
+
+    def _end(self) -> list[PersonState]:
+        """Read the solution back, age and delete tracks, and build the states."""
+        cfg = self.config
+        c = self._ctx
+        d = self.data
+        solve, det_of_slot, is_new, obs, w = c["solve"], c["det_of_slot"], c["is_new"], c["obs"], c["w"]
+        pred, pred_px, src = c["pred"], c["pred_px"], c["src"]
         dof = d.dof.numpy().astype(np.float64)
         joints = d.joint_pos.numpy().astype(np.float64)
         kp = d.kp_px.numpy().astype(np.float64)
         energy = d.energy.numpy().astype(np.float64)
 
-        # Lifecycle and history.
         lost = (self.slot_id >= 0) & ~solve
         self.slot_hist2 = np.where(solve[:, None] | lost[:, None], self.slot_hist1, self.slot_hist2)
         self.slot_hist1 = np.where(solve[:, None], dof, np.where(lost[:, None], pred, self.slot_hist1))
@@ -259,27 +291,22 @@ class Tracker:
         self.slot_age = np.where(self.slot_id >= 0, self.slot_age + 1, self.slot_age)
         dead = lost & (self.slot_tsu > cfg.max_age)
         self.slot_id[dead] = -1
-        self._refine_sizes(px, conf, matches)
+        self._refine_sizes(c["px"], c["conf"], [(int(a), int(b)) for a, b in c["matches"]])
 
+        residual = np.linalg.norm(kp - obs, axis=2)
+        residual[w <= 0] = np.nan
+        wsum = w.sum(1)
+        confidence = np.where(wsum > 0, np.clip(energy / np.maximum(wsum, 1e-12), 0.0, 1.0), 0.0)
         out = []
         for s in np.nonzero(self.slot_id >= 0)[0]:
             if solve[s]:
-                jc = joints[s]
-                kps = kp[s]
-                m = det_of_slot[s]
-                res = np.linalg.norm(kps - obs[s], axis=1)
-                res[w[s] <= 0] = np.nan
-                wsum = w[s].sum()
-                confidence = float(np.clip(energy[s] / wsum, 0.0, 1.0)) if wsum > 0 else 0.0
+                jc, kps, res, conf_s = joints[s], kp[s], residual[s], float(confidence[s])
                 status = TrackStatus.NEW if is_new[s] else TrackStatus.TRACKED
-                det_index = int(src[m])
+                det_index = int(src[det_of_slot[s]])
             else:
                 jc = joints[s] if pred_px is not None else np.zeros((self.skeleton.joint_count, 3))
                 kps = pred_px[s] if pred_px is not None else np.zeros((self.K, 2))
-                res = np.full(self.K, np.nan)
-                confidence = 0.0
-                status = TrackStatus.LOST
-                det_index = -1
+                res, conf_s, status, det_index = np.full(self.K, np.nan), 0.0, TrackStatus.LOST, -1
             out.append(
                 PersonState(
                     id=int(self.slot_id[s]),
@@ -290,7 +317,7 @@ class Tracker:
                     joints_world=self.camera.cam_to_world(jc) if self.camera.has_extrinsics else None,
                     keypoints_2d=kps.copy(),
                     residuals=res,
-                    confidence=confidence,
+                    confidence=conf_s,
                     age=int(self.slot_age[s]),
                     time_since_update=int(self.slot_tsu[s]),
                     detection=det_index,
@@ -299,7 +326,34 @@ class Tracker:
             )
         out.sort(key=lambda p: p.id)
         self.frame += 1
+        self._ctx = None
         return out
+
+    # ---- launches (replayed CUDA graphs on GPU) ----------------------------------------------------------------
+    def _predict_launches(self) -> None:
+        forward_kinematics(self.model, self.data, dof=self.data.dof_pred)
+        project_keypoints(self.model, self.data)
+
+    def _solve_launches(self) -> None:
+        self._solve(self.model, self.data, self.params)
+
+    def _launch_predict(self) -> None:
+        self._run_graph("predict", self._predict_launches)
+
+    def _launch_solve(self) -> None:
+        self._run_graph("solve", self._solve_launches)
+
+    def _run_graph(self, name: str, launches) -> None:
+        """Run ``launches``; on CUDA capture them once per slot allocation and replay the graph."""
+        if not (self.device.is_cuda and self.use_graphs):
+            launches()
+            return
+        graph = self._graphs.get(name)
+        if graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                launches()
+            graph = self._graphs[name] = capture.graph
+        wp.capture_launch(graph)
 
     def _predict(self) -> np.ndarray:
         """Constant-velocity prediction of every slot's pose, [capacity, D]; a lost track's velocity decays."""
@@ -363,6 +417,11 @@ class Tracker:
 
         free = np.nonzero(self.slot_id < 0)[0]
         if len(free) < len(cand):
+            if self._shared:
+                raise RuntimeError(
+                    f"batch capacity of {self.capacity} person slots per sequence is too small "
+                    f"({len(cand) - len(free)} more needed); pass a larger capacity"
+                )
             self._grow(self.capacity + len(cand) - len(free))
             free = np.nonzero(self.slot_id < 0)[0]
         out = []
