@@ -1,6 +1,6 @@
 """Check the CUDA path against the CPU: the same synthetic scene tracked on both devices, and batch on CUDA.
 
-    python examples/gpu_check.py
+python examples/gpu_check.py
 """
 
 from __future__ import annotations

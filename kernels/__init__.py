@@ -9,6 +9,7 @@ from .fk import forward_kinematics
 from .jacobian import residual_jacobian
 from .projection import project_keypoints
 from .solve import solve_gradient_ascent, solve_lm
+from .solve_tiled import solve_lm_tiled
 from .types import Data, Model, SolveParams, make_data, make_model
 
 __all__ = [
@@ -25,4 +26,5 @@ __all__ = [
     "residual_jacobian",
     "solve_gradient_ascent",
     "solve_lm",
+    "solve_lm_tiled",
 ]

@@ -180,3 +180,22 @@ def test_inactive_slots_untouched(stage):
         out = jac.numpy()
     assert np.all(out[active == 0] == 7.0)
     assert not np.all(out[active == 1] == 7.0)
+
+
+def test_tiled_solver_matches_the_fused_solver():
+    """The block-parallel LM (GPU path) gives the fused per-thread LM's solution on the same frame (CPU tiles)."""
+    from wtrack.kernels import solve_lm, solve_lm_tiled
+
+    from wtrack.bench import _solve_problem
+
+    tr, model, data, _ = _solve_problem(16, "cpu")
+    start = wp.clone(data.dof)
+    solve_lm(model, data, tr.params)
+    fused = (data.dof.numpy().copy(), data.joint_pos.numpy().copy(), data.energy.numpy().copy())
+    wp.copy(data.dof, start)
+    solve_lm_tiled(model, data, tr.params)
+    active = data.active.numpy() > 0
+    assert active.sum() >= 8
+    np.testing.assert_allclose(data.joint_pos.numpy()[active], fused[1][active], atol=2e-3)
+    np.testing.assert_allclose(data.energy.numpy()[active], fused[2][active], rtol=1e-3)
+    assert np.abs(data.dof.numpy()[active] - start.numpy()[active]).max() > 1e-3  # it did solve

@@ -14,8 +14,8 @@ import numpy as np
 import warp as wp
 
 from .camera import Camera
-from .config import Solver, TrackerConfig
-from .kernels import Data, forward_kinematics, project_keypoints, solve_gradient_ascent, solve_lm
+from .config import TrackerConfig
+from .kernels import Data, forward_kinematics, project_keypoints
 from .slots import allocate
 from .tracker import Tracker
 from .types import Detections, PersonState
@@ -62,7 +62,7 @@ class BatchTracker:
             self.trackers.append(
                 Tracker(cam, config, skeleton=first.skeleton, layout=layout, device=self.device, _data=view)
             )
-        self._solve = solve_lm if self.config.solver == Solver.LM else solve_gradient_ascent
+        self._solve = pick_solver(self.config, self.model, self.device)
         self._graphs: dict = {}
 
     def step(self, detections: Sequence[Detections | None]) -> list[list[PersonState] | None]:

@@ -166,7 +166,7 @@ def _model_on(tr, device):
 
 def bench_batch_solve(device: str, slots_list: list[int], repeat: int = 20) -> list[dict]:
     """Person-frames per second of the batched per-frame solve (all iterations) over many slots."""
-    from .kernels import solve_lm
+    from .tracker import pick_solver
 
     rows = []
     print(f"# batch solve: LM, default iterations, person-frames/s, device {_device_name(device)}")
@@ -175,9 +175,11 @@ def bench_batch_solve(device: str, slots_list: list[int], repeat: int = 20) -> l
         tr, model, data, _ = _solve_problem(n, device)
         start = wp.clone(data.dof)
 
-        def step(model=model, data=data, start=start, params=tr.params):
+        solve = pick_solver(tr.config, model, wp.get_device(device))
+
+        def step(model=model, data=data, start=start, params=tr.params, solve=solve):
             wp.copy(data.dof, start)
-            solve_lm(model, data, params)
+            solve(model, data, params)
 
         fn = step
         if wp.get_device(device).is_cuda:
@@ -198,9 +200,9 @@ def bench_batch_solve(device: str, slots_list: list[int], repeat: int = 20) -> l
 def bench_reference(device: str, persons: int = 1024, repeat: int = 3) -> dict:
     """The same solve by the vectorised NumPy (and PyTorch, when installed) implementation, against Warp's."""
     from .bench_reference import ReferenceSolver, base_matrices
-    from .kernels import solve_lm
     from .skeleton import DOF_SCALE
     from .slots import pose_prior_weights, smooth_weights
+    from .tracker import pick_solver
 
     tr, model, data, src = _solve_problem(persons, device)
     c = tr.config
@@ -212,10 +214,11 @@ def bench_reference(device: str, persons: int = 1024, repeat: int = 3) -> dict:
                 smooth_w=src["smooth_w"], cam=src["camera"], bone=src["bone_offset"], kpoff=src["kp_offset"],
                 base=base_matrices(src["root_base"]))  # fmt: skip
     start = wp.clone(data.dof)
+    solve = pick_solver(tr.config, model, wp.get_device(device))
 
     def warp_step():
         wp.copy(data.dof, start)
-        solve_lm(model, data, tr.params)
+        solve(model, data, tr.params)
 
     t_warp = _time(warp_step, 10, device)
     out = {"persons": persons, "warp_ms": t_warp * 1e3, "device": _device_name(device)}

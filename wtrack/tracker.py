@@ -24,10 +24,21 @@ from .camera import Camera
 from .config import Solver, TrackerConfig
 from .init import LayoutRoles, facing_bases, group_mean, root_from_torso, size_from_ground
 from .kernels import SolveParams, forward_kinematics, project_keypoints, solve_gradient_ascent, solve_lm
+from .kernels.solve_tiled import TILE, solve_lm_tiled
 from .kernels.types import data_arrays
 from .skeleton import DOF_SCALE, Skeleton, load_skeleton
 from .slots import allocate, build_model, person_offsets
 from .types import Detections, PersonState, TrackStatus
+
+
+def pick_solver(config: TrackerConfig, model, device):
+    """The launcher of the per-frame solve: gradient ascent, or LM — block-parallel on GPUs when the skeleton fits
+    the tiles, one thread per person otherwise (the better choice on CPUs)."""
+    if config.solver != Solver.LM:
+        return solve_gradient_ascent
+    if device.is_cuda and model.dof_count <= TILE and 2 * model.keypoint_count <= TILE:
+        return solve_lm_tiled
+    return solve_lm
 
 
 class Tracker:
@@ -79,7 +90,7 @@ class Tracker:
             lm_lambda=self.config.lm_lambda,
             step=self.config.gradient_step,
         )
-        self._solve = solve_lm if self.config.solver == Solver.LM else solve_gradient_ascent
+        self._solve = pick_solver(self.config, self.model, self.device)
         self.use_graphs = True
         self._ctx = None
         self._shared = _data is not None  # slots are a view into a batch's arrays: their number is fixed
