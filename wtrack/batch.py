@@ -17,7 +17,7 @@ from .camera import Camera
 from .config import TrackerConfig
 from .kernels import Data, forward_kinematics, project_keypoints
 from .slots import allocate
-from .tracker import Tracker
+from .tracker import Tracker, pick_solver
 from .types import Detections, PersonState
 
 
