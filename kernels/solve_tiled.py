@@ -274,6 +274,7 @@ class TiledScratch:
         if D > TILE or 2 * K > TILE:
             raise ValueError(f"the tiled solver handles ≤ {TILE} DOFs and ≤ {TILE // 2} keypoints (got {D}, {K})")
         dev = data.active.device
+        self.owner = data.active
         z = lambda shape: wp.zeros(shape, dtype=float, device=dev)  # noqa: E731
         self.jw, self.rw = z((P, TILE, TILE)), z((P, TILE, 1))
         self.prior_h, self.prior_g = z((P, TILE)), z((P, TILE, 1))
@@ -288,12 +289,19 @@ class TiledScratch:
 _SCRATCH: dict[int, TiledScratch] = {}
 
 
-def solve_lm_tiled(model: Model, data: Data, params: SolveParams) -> None:
-    """The LM solve of :func:`wtrack.kernels.solve_lm`, block-parallel per person (for GPUs); same outputs."""
+def prepare_tiled(model: Model, data: Data) -> TiledScratch:
+    """Allocate (once) the tiled solver's scratch for ``data``. Call it before capturing the solve in a CUDA graph:
+    allocations and host copies must not happen inside a capture."""
     key = id(data.active)
     sc = _SCRATCH.get(key)
-    if sc is None or sc.jw.shape[0] != data.person_capacity:
+    if sc is None or sc.jw.shape[0] != data.person_capacity or sc.owner is not data.active:
         sc = _SCRATCH[key] = TiledScratch(data, model)
+    return sc
+
+
+def solve_lm_tiled(model: Model, data: Data, params: SolveParams) -> None:
+    """The LM solve of :func:`wtrack.kernels.solve_lm`, block-parallel per person (for GPUs); same outputs."""
+    sc = prepare_tiled(model, data)
     dev = data.active.device
     P, K = data.person_capacity, model.keypoint_count
     n = int(params.iterations)

@@ -16,6 +16,7 @@ import warp as wp
 from .camera import Camera
 from .config import TrackerConfig
 from .kernels import Data, forward_kinematics, project_keypoints
+from .kernels.solve_tiled import prepare_tiled, solve_lm_tiled
 from .slots import allocate
 from .tracker import Tracker, pick_solver
 from .types import Detections, PersonState
@@ -98,6 +99,8 @@ class BatchTracker:
             launches()
             return
         if name not in self._graphs:
+            if self._solve is solve_lm_tiled:
+                prepare_tiled(self.model, self.data)  # no allocation may happen inside the capture
             with wp.ScopedCapture(device=self.device) as cap:
                 launches()
             self._graphs[name] = cap.graph

@@ -24,7 +24,7 @@ from .camera import Camera
 from .config import Solver, TrackerConfig
 from .init import LayoutRoles, facing_bases, group_mean, root_from_torso, size_from_ground
 from .kernels import SolveParams, forward_kinematics, project_keypoints, solve_gradient_ascent, solve_lm
-from .kernels.solve_tiled import TILE, solve_lm_tiled
+from .kernels.solve_tiled import TILE, prepare_tiled, solve_lm_tiled
 from .kernels.types import data_arrays
 from .skeleton import DOF_SCALE, Skeleton, load_skeleton
 from .slots import allocate, build_model, person_offsets
@@ -102,6 +102,7 @@ class Tracker:
         D, J = self.skeleton.dof_count, self.skeleton.joint_count
         self.data = data if data is not None else allocate(self.model, capacity, device=self.device)
         self._graphs: dict = {}  # CUDA graphs hold array pointers: recaptured after every allocation
+        self._geometry_dirty = True
         self.data.camera.assign(np.tile(self.camera.intrinsics.astype(np.float32), (capacity, 1)))
         self.capacity = capacity
         self.slot_id = np.full(capacity, -1, dtype=np.int64)
@@ -274,9 +275,7 @@ class Tracker:
         d.smooth_w.assign(smooth.astype(np.float32))
         d.dof.assign(start.astype(np.float32))
         d.dof_pred.assign(start.astype(np.float32))
-        d.bone_offset.assign(self.slot_bone.astype(np.float32))
-        d.kp_offset.assign(self.slot_kpoff.astype(np.float32))
-        d.root_base.assign(self.slot_base.astype(np.float32))
+        self._upload_geometry()
         d.active.assign(solve.astype(np.int32))
         c.update(pred=pred, pred_px=pred_px, matches=matches, solve=solve, det_of_slot=det_of_slot, is_new=is_new,
                  obs=obs, w=w)  # fmt: skip
@@ -361,6 +360,8 @@ class Tracker:
             return
         graph = self._graphs.get(name)
         if graph is None:
+            if self._solve is solve_lm_tiled:
+                prepare_tiled(self.model, self.data)  # no allocation may happen inside the capture
             with wp.ScopedCapture(device=self.device) as capture:
                 launches()
             graph = self._graphs[name] = capture.graph
@@ -378,11 +379,18 @@ class Tracker:
         d = self.data
         active = np.zeros(self.capacity, dtype=np.int32)
         active[live] = 1
-        d.bone_offset.assign(self.slot_bone.astype(np.float32))
-        d.kp_offset.assign(self.slot_kpoff.astype(np.float32))
-        d.root_base.assign(self.slot_base.astype(np.float32))
+        self._upload_geometry()
         d.dof_pred.assign(pred.astype(np.float32))
         d.active.assign(active)
+
+    def _upload_geometry(self) -> None:
+        """Per-person skeletons change only at a spawn or a size refinement: upload them only then."""
+        if self._geometry_dirty:
+            d = self.data
+            d.bone_offset.assign(self.slot_bone.astype(np.float32))
+            d.kp_offset.assign(self.slot_kpoff.astype(np.float32))
+            d.root_base.assign(self.slot_base.astype(np.float32))
+            self._geometry_dirty = False
 
     # ---- spawning and sizing ---------------------------------------------------------------------------------
     def _spawn(self, px, conf, score, candidates, sizes_given) -> list[tuple[int, int]]:
@@ -451,10 +459,12 @@ class Tracker:
             self.slot_hist1[s] = init
             self.slot_hist2[s] = init
             self.slot_base[s] = base[i]
+            self._geometry_dirty = True
             out.append((s, int(m)))
         return out
 
     def _set_size(self, s: int, size: float) -> None:
+        self._geometry_dirty = True
         bones, kps = person_offsets(self.skeleton, self.layout, size)
         self.slot_size[s] = size
         self.slot_bone[s] = bones

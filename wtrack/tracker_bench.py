@@ -46,6 +46,7 @@ def bench_tracker(
             times.append(time.perf_counter() - t)
             tracked.append(sum(s.detection >= 0 for s in states))
         t_ms = np.array(times[10:]) * 1e3
+        phases = _phase_profile(tr, scene.frames[-20:], device) if n == max(persons) else None
         row = {
             "persons": n,
             "frames": frames,
@@ -57,4 +58,24 @@ def bench_tracker(
         }
         rows.append(row)
         print(f"{n:>8} {frames:>7} {row['median_ms']:>10.2f} {row['p90_ms']:>8.2f} {row['tracked']:>8.1f}")
+        if phases:
+            text = ", ".join(f"{k} {v:.2f}" for k, v in phases.items())
+            print(f"         where the time goes at {n} persons (median ms): {text}")
     return rows
+
+
+def _phase_profile(tr: Tracker, frames, device: str) -> dict:
+    """Median ms of the host phases and the two (graph) launches of update(), synchronising after each."""
+    import warp as wp
+
+    names = ("begin (host, uploads)", "predict launch", "middle (association, uploads)", "solve launch",
+             "end (readback, states)")  # fmt: skip
+    acc: dict[str, list[float]] = {k: [] for k in names}
+    for det in frames:
+        steps = (lambda det=det: tr._begin(det), tr._launch_predict, tr._middle, tr._launch_solve, tr._end)
+        for name, fn in zip(names, steps, strict=True):
+            t = time.perf_counter()
+            fn()
+            wp.synchronize_device(device)
+            acc[name].append((time.perf_counter() - t) * 1e3)
+    return {k: float(np.median(v)) for k, v in acc.items()}
