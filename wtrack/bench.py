@@ -296,6 +296,47 @@ def bench_batch_end_to_end(device: str, slots: int, frames: int = 60) -> dict:
     return {"sequences": nseq, "pf_per_s": n / dt}
 
 
+def bench_solve_kernels(device: str, slots_list: list[int], repeat: int = 5) -> None:
+    """Median ms of each of the tiled solve's three kernels per LM iteration (where the GPU time goes)."""
+    for n in slots_list:
+        acc = _tiled_kernel_times(device, n, repeat)
+        text = ", ".join(f"{k} {v:.3f}" for k, v in acc.items())
+        print(f"# tiled solve kernels, {n} slots, ms per LM iteration ({_device_name(device)}): {text}")
+
+
+def _tiled_kernel_times(device: str, n: int, repeat: int) -> dict:
+    from .kernels import solve_tiled as st
+
+    tr, model, data, _ = _solve_problem(n, device)
+    st.prepare_tiled(model, data)
+    st.solve_lm_tiled(model, data, tr.params)  # load the modules
+    names = ("eval (FK, residuals, acceptance)", "rows (weighted Jacobian)", "normal equations + Cholesky")
+    acc: dict[str, list[float]] = {k: [] for k in names}
+    orig_launch, orig_tiled = wp.launch, wp.launch_tiled
+
+    def timed(name, fn, *a, **k):
+        wp.synchronize_device(device)
+        t = time.perf_counter()
+        fn(*a, **k)
+        wp.synchronize_device(device)
+        acc[name].append((time.perf_counter() - t) * 1e3)
+
+    def launch(kernel, *a, **k):
+        timed(names[0] if kernel is st._eval else names[1], orig_launch, kernel, *a, **k)
+
+    def launch_tiled(kernel, *a, **k):
+        timed(names[2], orig_tiled, kernel, *a, **k)
+
+    wp.launch, wp.launch_tiled = launch, launch_tiled
+    try:
+        for _ in range(repeat):
+            st.solve_lm_tiled(model, data, tr.params)
+    finally:
+        wp.launch, wp.launch_tiled = orig_launch, orig_tiled
+    iters = tr.params.iterations
+    return {k: float(np.median(v)) * (len(v) / repeat) / iters for k, v in acc.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m wtrack.bench", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="what")
@@ -310,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--device", default="cpu")
     t.add_argument("--persons", default="1,4,8,16")
     t.add_argument("--frames", type=int, default=150)
+    pk = sub.add_parser("solve-kernels", help="ms per kernel of the tiled (GPU) solve")
+    pk.add_argument("--device", default="cuda" if wp.is_cuda_available() else "cpu")
+    pk.add_argument("--slots", default="32,65536")
     e = sub.add_parser("export", help="seconds to export USD/BVH/JSON")
     e.add_argument("--persons", default="8")
     e.add_argument("--frames", type=int, default=3000)
@@ -324,6 +368,8 @@ def main(argv: list[str] | None = None) -> int:
         from .tracker_bench import bench_tracker
 
         bench_tracker(args.device, persons, args.frames)
+    elif args.what == "solve-kernels":
+        bench_solve_kernels(args.device, [int(x) for x in args.slots.split(",")])
     elif args.what == "speed":
         bench_speed(args.device, [int(x) for x in args.slots.split(",")])
     elif args.what == "export":
