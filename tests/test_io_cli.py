@@ -253,3 +253,22 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, scene, capsys, case):
     assert "Traceback" not in "\n".join(err)
     assert not out.exists()
     assert not list(tmp_path.glob(".result.*"))
+
+
+def test_cli_batch_matches_track(tmp_path, scene):
+    """``wtrack batch`` over several inputs writes one result per input, equal to ``wtrack track`` on each."""
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(scene.camera.to_dict()))
+    a = write_npz(tmp_path / "a.npz", scene.frames)
+    b = write_npz(tmp_path / "b.npz", scene.frames[5:])
+    assert main(["batch", str(a), str(b), "--camera", str(cam), "--fps", "30", "--out-dir", str(tmp_path / "out")]) == 0
+    assert main(["track", "--keypoints", str(b), "--camera", str(cam), "--fps", "30", "--out",
+                 str(tmp_path / "b_single.json"), "--quiet"]) == 0  # fmt: skip
+    batch_b = _result(tmp_path / "out" / "b.json")
+    single = _result(tmp_path / "b_single.json")
+    assert [f["index"] for f in batch_b["frames"]] == [f["index"] for f in single["frames"]]
+    for fb, fs in zip(batch_b["frames"], single["frames"], strict=True):
+        assert [p["id"] for p in fb["persons"]] == [p["id"] for p in fs["persons"]]
+        for pb, ps in zip(fb["persons"], fs["persons"], strict=True):
+            np.testing.assert_allclose(pb["joints_cam"], ps["joints_cam"], atol=1e-4)
+    assert len(_result(tmp_path / "out" / "a.json")["frames"]) == 20

@@ -199,6 +199,55 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_batch(args) -> int:
+    """Many keypoint inputs tracked side by side in one set of arrays; one result JSON per input."""
+    from .batch import BatchTracker, slot_bound
+    from .config import TrackerConfig
+    from .export import to_json
+    from .export.common import check_writable
+    from .io.keypoints import open_keypoints
+    from .record import Recording
+
+    seqs = [open_keypoints(p) for p in args.keypoints]
+    layouts = {s.layout for s in seqs}
+    if len(layouts) != 1:
+        raise UsageError(f"all inputs of a batch need one keypoint layout, got {', '.join(sorted(layouts))}")
+    out_dir = Path(args.out_dir)
+    names = [Path(p).stem or Path(p).name for p in args.keypoints]
+    if len(set(names)) != len(names):
+        raise UsageError("two inputs share a name; their result files would collide")
+    targets = [out_dir / f"{n}.json" for n in names]
+    for t in targets:
+        check_writable(t)
+    device = _device(args.device)
+    cfg = TrackerConfig.paper() if args.preset == "paper" else TrackerConfig()
+    if args.height is not None:
+        cfg = cfg.replace(size=args.height)
+    size = _parse_size(args.size) if args.size else _guess_size([d for s in seqs for d in s])
+    camera = _camera(args, size)
+    layout = layouts.pop()
+    fps = args.fps or 30.0
+    t0 = time.perf_counter()
+    cap = max(slot_bound(s.frames, cfg.max_age) for s in seqs)
+    bt = BatchTracker(camera, len(seqs), cfg, capacity=cap, skeleton=args.skeleton, layout=layout, device=device)
+    recs = [Recording(bt.trackers[0].skeleton, camera, fps, layout) for _ in seqs]
+    frames = max(len(s) for s in seqs)
+    person_frames = 0
+    for f in range(frames):
+        step = [s.frames[f] if f < len(s) else None for s in seqs]
+        for i, states in enumerate(bt.step(step)):
+            if states is not None:
+                recs[i].add(step[i].index if step[i].index is not None else f, states)
+                person_frames += len(states)
+    dt = time.perf_counter() - t0
+    for rec, t in zip(recs, targets, strict=True):
+        to_json(rec, t)
+    rate = person_frames / max(dt, 1e-9)
+    print(f"{len(seqs)} sequences, {frames} frame steps, {person_frames} person-frames in {dt:.2f} s "
+          f"({rate:,.0f} person-frames/s); wrote {len(targets)} files into {out_dir}")  # fmt: skip
+    return 0
+
+
 def cmd_models(args) -> int:
     from .models import MODELS_TEXT, cache_dir, download
 
@@ -245,6 +294,19 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--no-preview", action="store_true")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_demo)
+
+    b = sub.add_parser("batch", help="track many keypoint inputs side by side (one set of arrays, one launch)")
+    b.add_argument("keypoints", nargs="+", help="OpenPose folders, COCO results .json or wtrack .npz files")
+    b.add_argument("--out-dir", required=True, help="one <input name>.json per input goes here")
+    b.add_argument("--camera", metavar="CAM")
+    b.add_argument("--fov", type=float, metavar="DEG")
+    b.add_argument("--size", metavar="WxH")
+    b.add_argument("--fps", type=float)
+    b.add_argument("--height", type=float, metavar="M")
+    b.add_argument("--device", default="cpu")
+    b.add_argument("--preset", choices=["default", "paper"], default="default")
+    b.add_argument("--skeleton", metavar="FILE")
+    b.set_defaults(func=cmd_batch)
 
     e = sub.add_parser("eval", help="accuracy on motion-capture scenes, configurations side by side")
     e.add_argument("--shared", default=str(Path(__file__).resolve().parents[1] / ".." / "shared"),
