@@ -32,6 +32,51 @@ def bone_world(
     return (joint_pos[p, j] - joint_pos[p, joint_parent[j]]) / (1.0 + dof[p, sd])
 
 
+@wp.func
+def keypoint_rows(
+    p: int,
+    k: int,
+    x: wp.vec3,
+    ju: wp.vec3,
+    jv: wp.vec3,
+    # Model:
+    joint_parent: wp.array[int],
+    joint_dof_start: wp.array[int],
+    joint_dof_count: wp.array[int],
+    joint_scale_dof: wp.array[int],
+    dof_kind: wp.array[int],
+    kp_joint: wp.array[int],
+    # Data in:
+    dof: wp.array2d[float],
+    joint_pos: wp.array2d[wp.vec3],
+    dof_axis_w: wp.array2d[wp.vec3],
+    dof_pivot_w: wp.array2d[wp.vec3],
+    # Data out:
+    rows_out: wp.array3d[float],
+):
+    """Rows 2k and 2k+1 of person p's Jacobian: (ju, jv)·dx/dθ for every DOF (zero off the keypoint's chain).
+
+    ju, jv are the projection's Jacobian rows at the keypoint x, already scaled as the caller needs.
+    """
+    for d in range(rows_out.shape[2]):
+        rows_out[p, 2 * k, d] = 0.0
+        rows_out[p, 2 * k + 1, d] = 0.0
+    j = kp_joint[k]
+    while j >= 0:
+        start = joint_dof_start[j]
+        for i in range(joint_dof_count[j]):
+            d = start + i
+            dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
+            rows_out[p, 2 * k, d] = wp.dot(ju, dx)
+            rows_out[p, 2 * k + 1, d] = wp.dot(jv, dx)
+        sd = joint_scale_dof[j]
+        if sd >= 0:
+            bw = bone_world(p, j, sd, joint_parent, dof, joint_pos)
+            rows_out[p, 2 * k, sd] = rows_out[p, 2 * k, sd] + wp.dot(ju, bw)
+            rows_out[p, 2 * k + 1, sd] = rows_out[p, 2 * k + 1, sd] + wp.dot(jv, bw)
+        j = joint_parent[j]
+
+
 @wp.kernel
 def _residual_jacobian(
     # Model:
@@ -56,26 +101,11 @@ def _residual_jacobian(
     p, k = wp.tid()
     if active[p] == 0:
         return
-    for d in range(jac_out.shape[2]):
-        jac_out[p, 2 * k, d] = 0.0
-        jac_out[p, 2 * k + 1, d] = 0.0
     x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
-    ju = project_jacobian_u(x, camera[p])
-    jv = project_jacobian_v(x, camera[p])
-    j = kp_joint[k]
-    while j >= 0:
-        start = joint_dof_start[j]
-        for i in range(joint_dof_count[j]):
-            d = start + i
-            dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
-            jac_out[p, 2 * k, d] = wp.dot(ju, dx)
-            jac_out[p, 2 * k + 1, d] = wp.dot(jv, dx)
-        sd = joint_scale_dof[j]
-        if sd >= 0:
-            bw = bone_world(p, j, sd, joint_parent, dof, joint_pos)
-            jac_out[p, 2 * k, sd] = jac_out[p, 2 * k, sd] + wp.dot(ju, bw)
-            jac_out[p, 2 * k + 1, sd] = jac_out[p, 2 * k + 1, sd] + wp.dot(jv, bw)
-        j = joint_parent[j]
+    keypoint_rows(
+        p, k, x, project_jacobian_u(x, camera[p]), project_jacobian_v(x, camera[p]), joint_parent, joint_dof_start,
+        joint_dof_count, joint_scale_dof, dof_kind, kp_joint, dof, joint_pos, dof_axis_w, dof_pivot_w, jac_out,
+    )  # fmt: skip
 
 
 def residual_jacobian(model: Model, data: Data, jac_out: wp.array) -> None:

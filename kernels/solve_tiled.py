@@ -18,7 +18,7 @@ import warp as wp
 
 from .energy import limit_violation
 from .fk import fk_person
-from .jacobian import bone_world, point_dof_derivative
+from .jacobian import keypoint_rows
 from .math import project_jacobian_u, project_jacobian_v, project_point
 from .projection import keypoint_world
 from .solve import (
@@ -184,38 +184,24 @@ def _rows(
     p, k = wp.tid()
     if active[p] == 0 or accept[p] == 0 or it == iterations:
         return
-    for d in range(jw.shape[2]):
-        jw[p, 2 * k, d] = 0.0
-        jw[p, 2 * k + 1, d] = 0.0
     rw[p, 2 * k, 0] = 0.0
     rw[p, 2 * k + 1, 0] = 0.0
     w = obs_w[p, k]
-    if w <= 0.0:
-        return
-    s = annealed_sigma(it, iterations, sigma_start[p], sigma[p])
-    s2 = s * s
-    cam = camera[p]
+    sq = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
-    r = project_point(x, cam) - obs_px[p, k]
-    sq = wp.sqrt(w / s2 * wp.exp(-wp.dot(r, r) / s2))
-    rw[p, 2 * k, 0] = sq * r[0]
-    rw[p, 2 * k + 1, 0] = sq * r[1]
-    ju = project_jacobian_u(x, cam) * sq
-    jv = project_jacobian_v(x, cam) * sq
-    j = kp_joint[k]
-    while j >= 0:
-        start = joint_dof_start[j]
-        for i in range(joint_dof_count[j]):
-            d = start + i
-            dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
-            jw[p, 2 * k, d] = wp.dot(ju, dx)
-            jw[p, 2 * k + 1, d] = wp.dot(jv, dx)
-        sd = joint_scale_dof[j]
-        if sd >= 0:
-            bw = bone_world(p, j, sd, joint_parent, dof, joint_pos)
-            jw[p, 2 * k, sd] = jw[p, 2 * k, sd] + wp.dot(ju, bw)
-            jw[p, 2 * k + 1, sd] = jw[p, 2 * k + 1, sd] + wp.dot(jv, bw)
-        j = joint_parent[j]
+    cam = camera[p]
+    if w > 0.0:
+        s = annealed_sigma(it, iterations, sigma_start[p], sigma[p])
+        s2 = s * s
+        r = project_point(x, cam) - obs_px[p, k]
+        sq = wp.sqrt(w / s2 * wp.exp(-wp.dot(r, r) / s2))
+        rw[p, 2 * k, 0] = sq * r[0]
+        rw[p, 2 * k + 1, 0] = sq * r[1]
+    # A missing keypoint (sq = 0) writes zero rows.
+    keypoint_rows(
+        p, k, x, project_jacobian_u(x, cam) * sq, project_jacobian_v(x, cam) * sq, joint_parent, joint_dof_start,
+        joint_dof_count, joint_scale_dof, dof_kind, kp_joint, dof, joint_pos, dof_axis_w, dof_pivot_w, jw,
+    )  # fmt: skip
 
 
 @wp.func
