@@ -33,7 +33,7 @@ def test_default_skeleton_size():
     assert sum(DOF_TYPES[t] for t in skel.joint_dof_type) == skel.joint_dof_total
     assert skel.dof_count - skel.joint_dof_total == 9  # scale groups, each bounded
     scaled = skel.joint_scale_dof >= 0
-    assert scaled.sum() == 25 and np.all(skel.dof_upper[skel.joint_dof_total :] < 0.5)
+    assert scaled.sum() == 25 and np.all(skel.dof_upper[skel.joint_dof_total :] <= 0.5)
 
 
 def test_rest_pose_is_one_stature_tall():

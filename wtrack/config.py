@@ -35,7 +35,7 @@ class TrackerConfig:
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table
     means by 5–15% per segment, and a monocular fit otherwise absorbs the mismatch by tilting limbs in depth."""
-    scale_prior_sd: float = 0.08
+    scale_prior_sd: float = 0.6
     """Standard deviation of the prior pulling segment scales to the table (fraction of the table length)."""
     smooth_scale_step: float = 0.003
     """Per-frame change of a segment scale that costs as much smoothness as one radian (scales settle slowly)."""
