@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -151,7 +152,9 @@ def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: lis
         n = frames or spec.frames
         placements, camera = spec.build(shared, n)
         for noise in noises:
-            scene = render(sname, placements, n, camera, NoiseModel.named(noise), seed=hash((sname, noise)) % 2**31)
+            # A stable seed (Python's hash() of strings changes from run to run).
+            seed = zlib.crc32(f"{sname}/{noise}".encode())
+            scene = render(sname, placements, n, camera, NoiseModel.named(noise), seed=seed)
             for cname in configs:
                 t = time.perf_counter()
                 res = evaluate(scene, CONFIGS[cname](), device)
