@@ -93,10 +93,8 @@ class ReferenceSolver:
         if self.xp is np:
             return axis_angle_to_matrix(axis, angle).astype(np.float32)
         xp = self.xp
-        a = self._t(axis)
         k = self._t(np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]))
         s, c = xp.sin(angle)[:, None, None], xp.cos(angle)[:, None, None]
-        del a
         return self._t(np.eye(3)) + s * k + (1 - c) * (k @ k)
 
     def cost_and_system(self, dof, pred, obs, w, sigma, smooth_w, cam, bone, kpoff, base, w_limit, build=True):

@@ -31,7 +31,8 @@ SITE_NOISE = {"l_wrist": 2.0, "r_wrist": 2.0, "l_ankle": 1.6, "r_ankle": 1.6, "l
 @dataclass
 class Placement:
     """One clip in a scene: rotated by ``yaw`` [rad] about world Z, moved by ``shift`` [m], starting at scene frame
-    ``start`` from clip frame ``clip_start``. ``group`` places several clips with one shared transform."""
+    ``start`` from clip frame ``clip_start`` (``loop`` repeats a short clip). Clips recorded together (the salsa
+    couple) get the same yaw and shift."""
 
     clip: MocapClip
     yaw: float = 0.0
@@ -109,11 +110,10 @@ def render(
     noise: NoiseModel,
     *,
     layout: str = "body25",
-    groups: list[list[int]] | None = None,
     skeleton: Skeleton | None = None,
     seed: int = 0,
 ) -> MocapScene:
-    """Render placed clips into detections. ``groups`` lists placements that share one person id space order."""
+    """Render placed clips into detections; person ids are the placements' indices."""
     skel = skeleton or load_skeleton()
     rng = np.random.default_rng(seed)
     sites = skel.layout_sites(layout)
