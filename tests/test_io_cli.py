@@ -272,3 +272,21 @@ def test_cli_batch_matches_track(tmp_path, scene):
         for pb, ps in zip(fb["persons"], fs["persons"], strict=True):
             np.testing.assert_allclose(pb["joints_cam"], ps["joints_cam"], atol=1e-4)
     assert len(_result(tmp_path / "out" / "a.json")["frames"]) == 20
+
+
+def test_real_street_video_end_to_end(tmp_path):
+    """The real street video through the real model: several people tracked, each keeping its id frame to frame."""
+    model = shared_path("models/yolo11n_pose/yolo11n-pose.onnx")
+    video = shared_path("data/video/openpose_example/video.avi")
+    out = tmp_path / "street.json"
+    assert main(["track", str(video), "--model", str(model), "--fov", "60", "--max-frames", "12", "--out", str(out),
+                 "--quiet"]) == 0  # fmt: skip
+    doc = _result(out)
+    assert len(doc["frames"]) == 12
+    tracked = [[p["id"] for p in f["persons"] if p["status"] != "lost"] for f in doc["frames"]]
+    assert min(len(t) for t in tracked[2:]) >= 3
+    # People walk slowly at 50 fps: nearly every id seen in frame 6 is still there in frame 11.
+    assert len(set(tracked[6]) & set(tracked[11])) >= len(tracked[6]) - 1
+    for f in doc["frames"]:
+        for p in f["persons"]:
+            assert np.all(np.isfinite(p["joints_cam"])) and 1.0 < p["joints_cam"][0][2] < 60.0
