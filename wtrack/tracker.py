@@ -102,6 +102,7 @@ class Tracker:
         D, J = self.skeleton.dof_count, self.skeleton.joint_count
         self.data = data if data is not None else allocate(self.model, capacity, device=self.device)
         self._graphs: dict = {}  # CUDA graphs hold array pointers: recaptured after every allocation
+        self._stages: dict = {}  # pinned host buffers for the per-frame copies (CUDA only)
         self._geometry_dirty = True
         self.data.camera.assign(np.tile(self.camera.intrinsics.astype(np.float32), (capacity, 1)))
         self.capacity = capacity
@@ -234,7 +235,7 @@ class Tracker:
         unmatched_det = list(range(M))
         pred_px = None
         if len(live):
-            pred_px = self.data.kp_px.numpy()
+            (pred_px,) = self._get(self.data.kp_px)
             root_z = np.maximum(pred[live, 2], 0.1)
             track_px = self.camera.focal * self.slot_size[live] / root_z
             cost = association_cost(pred_px[live], track_px, px, conf)
@@ -268,15 +269,11 @@ class Tracker:
         smooth = np.where(self.slot_hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(is_new[:, None], self.slot_hist1, pred)  # new tracks: their initial pose
         d = self.data
-        d.obs_px.assign(obs.astype(np.float32))
-        d.obs_w.assign(w.astype(np.float32))
-        d.sigma.assign(sigma.astype(np.float32))
-        d.sigma_start.assign(sigma_start.astype(np.float32))
-        d.smooth_w.assign(smooth.astype(np.float32))
-        d.dof.assign(start.astype(np.float32))
-        d.dof_pred.assign(start.astype(np.float32))
+        for arr, host in ((d.obs_px, obs), (d.obs_w, w), (d.sigma, sigma), (d.sigma_start, sigma_start),
+                          (d.smooth_w, smooth), (d.dof, start), (d.dof_pred, start)):  # fmt: skip
+            self._put(arr, host.astype(np.float32))
         self._upload_geometry()
-        d.active.assign(solve.astype(np.int32))
+        self._put(d.active, solve.astype(np.int32))
         c.update(pred=pred, pred_px=pred_px, matches=matches, solve=solve, det_of_slot=det_of_slot, is_new=is_new,
                  obs=obs, w=w)  # fmt: skip
         return bool(len(solved))
@@ -288,10 +285,7 @@ class Tracker:
         d = self.data
         solve, det_of_slot, is_new, obs, w = c["solve"], c["det_of_slot"], c["is_new"], c["obs"], c["w"]
         pred, pred_px, src = c["pred"], c["pred_px"], c["src"]
-        dof = d.dof.numpy().astype(np.float64)
-        joints = d.joint_pos.numpy().astype(np.float64)
-        kp = d.kp_px.numpy().astype(np.float64)
-        energy = d.energy.numpy().astype(np.float64)
+        dof, joints, kp, energy = (a.astype(np.float64) for a in self._get(d.dof, d.joint_pos, d.kp_px, d.energy))
 
         lost = (self.slot_id >= 0) & ~solve
         self.slot_hist2 = np.where(solve[:, None] | lost[:, None], self.slot_hist1, self.slot_hist2)
@@ -367,6 +361,34 @@ class Tracker:
             graph = self._graphs[name] = capture.graph
         wp.capture_launch(graph)
 
+    # ---- host <-> device -------------------------------------------------------------------------------------
+    def _put(self, arr: wp.array, host: np.ndarray) -> None:
+        """Upload ``host`` into ``arr``. On CUDA through a reused pinned buffer and an asynchronous copy (no
+        temporary allocation); the buffer is not rewritten before the frame's next synchronising readback."""
+        if not arr.device.is_cuda:
+            arr.assign(host)
+            return
+        stage = self._stage_buffer(arr)
+        stage.numpy()[...] = host.reshape(stage.numpy().shape)
+        wp.copy(arr, stage)
+
+    def _get(self, *arrs: wp.array) -> list[np.ndarray]:
+        """Download arrays (one synchronisation on CUDA)."""
+        if not arrs[0].device.is_cuda:
+            return [a.numpy() for a in arrs]
+        stages = [self._stage_buffer(a, read=True) for a in arrs]
+        for st, a in zip(stages, arrs, strict=True):
+            wp.copy(st, a)
+        wp.synchronize_device(arrs[0].device)
+        return [st.numpy().copy() for st in stages]
+
+    def _stage_buffer(self, arr: wp.array, read: bool = False) -> wp.array:
+        key = (id(arr), read)
+        st = self._stages.get(key)
+        if st is None or st.shape != arr.shape:
+            st = self._stages[key] = wp.empty(arr.shape, dtype=arr.dtype, device="cpu", pinned=True)
+        return st
+
     def _predict(self) -> np.ndarray:
         """Constant-velocity prediction of every slot's pose, [capacity, D]; a lost track's velocity decays."""
         vel = np.where((self.slot_hist_n >= 2)[:, None], self.slot_hist1 - self.slot_hist2, 0.0)
@@ -380,16 +402,16 @@ class Tracker:
         active = np.zeros(self.capacity, dtype=np.int32)
         active[live] = 1
         self._upload_geometry()
-        d.dof_pred.assign(pred.astype(np.float32))
-        d.active.assign(active)
+        self._put(d.dof_pred, pred.astype(np.float32))
+        self._put(d.active, active)
 
     def _upload_geometry(self) -> None:
         """Per-person skeletons change only at a spawn or a size refinement: upload them only then."""
         if self._geometry_dirty:
             d = self.data
-            d.bone_offset.assign(self.slot_bone.astype(np.float32))
-            d.kp_offset.assign(self.slot_kpoff.astype(np.float32))
-            d.root_base.assign(self.slot_base.astype(np.float32))
+            self._put(d.bone_offset, self.slot_bone.astype(np.float32))
+            self._put(d.kp_offset, self.slot_kpoff.astype(np.float32))
+            self._put(d.root_base, self.slot_base.astype(np.float32))
             self._geometry_dirty = False
 
     # ---- spawning and sizing ---------------------------------------------------------------------------------
