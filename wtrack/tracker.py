@@ -16,6 +16,8 @@ doubles its capacity.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import warp as wp
 
@@ -92,6 +94,8 @@ class Tracker:
         )
         self._solve = pick_solver(self.config, self.model, self.device)
         self.use_graphs = True
+        # Pinned staging of the per-frame copies on CUDA; WTRACK_PINNED=0 uses plain assign()/numpy() (benchmarks).
+        self.use_pinned = os.environ.get("WTRACK_PINNED", "1") != "0"
         self._ctx = None
         self._shared = _data is not None  # slots are a view into a batch's arrays: their number is fixed
         self._allocate(_data.person_capacity if _data is not None else self.config.capacity, _data)
@@ -365,7 +369,7 @@ class Tracker:
     def _put(self, arr: wp.array, host: np.ndarray) -> None:
         """Upload ``host`` into ``arr``. On CUDA through a reused pinned buffer and an asynchronous copy (no
         temporary allocation); the buffer is not rewritten before the frame's next synchronising readback."""
-        if not arr.device.is_cuda:
+        if not (arr.device.is_cuda and self.use_pinned):
             arr.assign(host)
             return
         stage = self._stage_buffer(arr)
@@ -374,7 +378,7 @@ class Tracker:
 
     def _get(self, *arrs: wp.array) -> list[np.ndarray]:
         """Download arrays (one synchronisation on CUDA)."""
-        if not arrs[0].device.is_cuda:
+        if not (arrs[0].device.is_cuda and self.use_pinned):
             return [a.numpy() for a in arrs]
         stages = [self._stage_buffer(a, read=True) for a in arrs]
         for st, a in zip(stages, arrs, strict=True):
