@@ -38,6 +38,36 @@ DAMPING_ABS = wp.constant(1.0e-4)
 
 
 @wp.func
+def projected_step(d: int, best: float, step: float, dof_kind: wp.array[int], lower: float, upper: float) -> float:
+    """The LM update of DOF d: a capped step from the best pose, then back into the joint limits.
+
+    Redundant DOFs (clavicle twist and shoulder flexion move the arm alike) otherwise take huge opposite steps
+    along the near-null space.
+    """
+    cap = MAX_STEP_ROT
+    if dof_kind[d] == DOF_TRANSLATION:
+        cap = MAX_STEP_TRANS
+    elif dof_kind[d] == DOF_SCALE:
+        cap = MAX_STEP_SCALE
+    return wp.clamp(best + wp.clamp(step, -cap, cap), lower, upper)
+
+
+@wp.func
+def prior_terms(
+    theta: float, pred: float, lower: float, upper: float, smooth: float, prior: float, w_limit: float
+) -> wp.vec2:
+    """(diagonal of ½∇²F, ½∇F) of the limit, smoothness and pose-prior terms for one DOF.
+
+    ``smooth`` is w_A·s_d of the person, ``prior`` is w_P·prior_d.
+    """
+    v = limit_violation(theta, lower, upper)
+    h = smooth + prior
+    if v != 0.0:
+        h += w_limit
+    return wp.vec2(h, smooth * (theta - pred) + w_limit * v + prior * theta)
+
+
+@wp.func
 def annealed_sigma(it: int, iterations: int, sigma_start: float, sigma_end: float) -> float:
     half = wp.max(iterations / 2, 1)
     a = wp.min(float(it) / float(half), 1.0)
@@ -176,15 +206,10 @@ def build_normal_equations(
                         hess[p, da, db] = hess[p, da, db] + omega * wp.dot(ra, jac_row[p, b])
     sw = smooth_w[p]
     for d in range(D):
-        theta = dof[p, d]
-        v = limit_violation(theta, dof_lower[d], dof_upper[d])
-        hp = w_pose * dof_prior[d]
-        h = sw * dof_smooth[d] + hp
-        g = sw * dof_smooth[d] * (theta - dof_pred[p, d]) + w_limit * v + hp * theta
-        if v != 0.0:
-            h += w_limit
-        hess[p, d, d] = hess[p, d, d] + h
-        grad[p, d] = grad[p, d] + g
+        hg = prior_terms(dof[p, d], dof_pred[p, d], dof_lower[d], dof_upper[d], sw * dof_smooth[d],
+                         w_pose * dof_prior[d], w_limit)  # fmt: skip
+        hess[p, d, d] = hess[p, d, d] + hg[0]
+        grad[p, d] = grad[p, d] + hg[1]
 
 
 @wp.func
@@ -342,15 +367,8 @@ def _solve(
             )  # fmt: skip
         if use_lm != 0:
             solve_damped(p, lam, hess, grad, chol, step)
-            # Projected LM: a capped step, then back into the joint limits. Redundant DOFs (clavicle twist and
-            # shoulder flexion move the arm alike) otherwise take huge opposite steps along the near-null space.
             for d in range(D):
-                cap = MAX_STEP_ROT
-                if dof_kind[d] == DOF_TRANSLATION:
-                    cap = MAX_STEP_TRANS
-                elif dof_kind[d] == DOF_SCALE:
-                    cap = MAX_STEP_SCALE
-                dof[p, d] = wp.clamp(best[p, d] + wp.clamp(step[p, d], -cap, cap), dof_lower[d], dof_upper[d])
+                dof[p, d] = projected_step(d, best[p, d], step[p, d], dof_kind, dof_lower[d], dof_upper[d])
         else:
             for d in range(D):
                 theta = best[p, d] - ga_step * grad[p, d] / (hess[p, d, d] + DAMPING_ABS)

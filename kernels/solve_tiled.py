@@ -16,22 +16,20 @@ from __future__ import annotations
 
 import warp as wp
 
-from .energy import limit_violation
 from .fk import fk_person
 from .jacobian import keypoint_rows
 from .math import project_jacobian_u, project_jacobian_v, project_point
 from .projection import keypoint_world
 from .solve import (
     DAMPING_ABS,
-    MAX_STEP_ROT,
-    MAX_STEP_SCALE,
-    MAX_STEP_TRANS,
     annealed_sigma,
     data_cost,
     finish_person,
     person_residuals,
+    prior_terms,
+    projected_step,
 )
-from .types import DOF_SCALE, DOF_TRANSLATION, Data, Model, SolveParams
+from .types import Data, Model, SolveParams
 
 wp.set_module_options({"enable_backward": False})
 
@@ -95,12 +93,7 @@ def _eval(
     D = dof.shape[1]
     if it > 0:
         for d in range(D):
-            cap = MAX_STEP_ROT
-            if dof_kind[d] == DOF_TRANSLATION:
-                cap = MAX_STEP_TRANS
-            elif dof_kind[d] == DOF_SCALE:
-                cap = MAX_STEP_SCALE
-            dof[p, d] = wp.clamp(best[p, d] + wp.clamp(step[p, d, 0], -cap, cap), dof_lower[d], dof_upper[d])
+            dof[p, d] = projected_step(d, best[p, d], step[p, d, 0], dof_kind, dof_lower[d], dof_upper[d])
     else:
         lam[p] = lm_lambda
     fk_person(
@@ -142,14 +135,10 @@ def _eval(
     if accept:
         sw = smooth_w[p]
         for d in range(D):
-            theta = dof[p, d]
-            v = limit_violation(theta, dof_lower[d], dof_upper[d])
-            hp = w_pose * dof_prior[d]
-            h = sw * dof_smooth[d] + hp
-            if v != 0.0:
-                h += w_limit
-            prior_h[p, d] = h
-            prior_g[p, d, 0] = sw * dof_smooth[d] * (theta - dof_pred[p, d]) + w_limit * v + hp * theta
+            hg = prior_terms(dof[p, d], dof_pred[p, d], dof_lower[d], dof_upper[d], sw * dof_smooth[d],
+                             w_pose * dof_prior[d], w_limit)  # fmt: skip
+            prior_h[p, d] = hg[0]
+            prior_g[p, d, 0] = hg[1]
 
 
 @wp.kernel
