@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from wtrack import Tracker, TrackerConfig
+from wtrack import Tracker, TrackerConfig, track_batch
 from wtrack.synth import PersonSpec, make_scene
 
 
@@ -25,7 +25,7 @@ def main() -> None:
         for x, y in zip(a, b, strict=True):
             worst = max(worst, float(np.abs(x.joints_cam - y.joints_cam).max()))
     print(f"cpu vs {wp.get_device('cuda:0').name}: same ids, joints within {worst * 1e3:.3f} mm")
-    batch = Tracker.batch([scene.frames] * 3, scene.camera, TrackerConfig(), layout="body25", device="cuda:0")
+    batch = track_batch([scene.frames] * 3, scene.camera, TrackerConfig(), layout="body25", device="cuda:0")
     for seq in batch:
         for a, b in zip(seq, runs["cuda:0"], strict=True):
             assert [s.id for s in a] == [s.id for s in b]

@@ -1,23 +1,29 @@
-"""The per-person energy of paper Eq. 1 and its gradient (analytic, and through ``wp.Tape``).
+"""The per-person energy of paper Eq. 1: each term written once, as the Warp functions every solver path runs.
 
     E = E_FIT − w_L·E_L − w_A·E_A − w_P·E_P
     E_FIT = Σ_k w_k · exp(−‖Φ(f_k(θ)) − j_k‖² / σ²)            (Eq. 5; w_k the detector confidence)
     E_L   = Σ_d (max(0, θ_d − hi_d) + min(0, θ_d − lo_d))²      (joint limits) [rad²]
-    E_A   = Σ_d s_d · (θ_d − θ̂_d)²                              (smoothness against the constant-velocity θ̂)
-    E_P   = Σ_d prior_d · θ_d²                                   (a weak pull to the rest pose; not in the paper)
+    E_A   = Σ_d s_d · (θ_d − θ̂_d)²                              (smoothness against the motion prediction θ̂)
+    E_P   = Σ_d prior_d · θ_d²                                   (a pull to the rest pose; not in the paper)
 
-σ [px] is per person; w_A·(history present) is ``data.smooth_w``; s_d is ``model.dof_smooth``.
+Maximising E is minimising the cost F = Σ_k w_k(1 − exp(−r_k²/σ²)) + w_L·E_L + w_A·E_A + w_P·E_P = Σ_k w_k − E
+(the fit term as a Welsch robust loss). The solvers linearise F by iteratively reweighted least squares: with
+ω_k = w_k/σ²·exp(−r_k²/σ²) and the residual Jacobian J_k, g = ½∇F = Σ_k ω_k J_kᵀ r_k + (prior terms) and the
+Gauss–Newton matrix H = Σ_k ω_k J_kᵀ J_k + diag(prior terms).
+
+σ [px] is per person; w_A·(history present) is ``inputs.smooth_w``; s_d is ``model.dof_smooth``.
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from .fk import forward_kinematics
-from .jacobian import bone_world, point_dof_derivative
-from .math import project_jacobian_u, project_jacobian_v, project_point
-from .projection import keypoint_world, project_keypoints
-from .types import Data, Model
+from .fk import fk_person
+from .jacobian import chain_derivative
+from .projection import keypoint_world, project_jacobian_u, project_jacobian_v, project_point
+from .types import Data, Kinematics, Model, ModelArrays, PersonInputs, SolveParams
+
+wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
@@ -26,199 +32,163 @@ def limit_violation(theta: float, lo: float, hi: float) -> float:
     return wp.max(theta - hi, 0.0) + wp.min(theta - lo, 0.0)
 
 
-@wp.kernel
-def _energy_zero(active: wp.array[int], energy_out: wp.array[float]):
-    p = wp.tid()
-    if active[p] != 0:
-        energy_out[p] = 0.0
+@wp.func
+def dof_terms(theta: float, pred: float, lo: float, hi: float, smooth: float, prior: float,
+              w_limit: float) -> wp.vec3:  # fmt: skip
+    """One DOF's limit, smoothness and pose-prior terms: (cost, ½ dF/dθ, ½ d²F/dθ²).
 
-
-@wp.kernel
-def _energy_terms(
-    # Model:
-    dof_lower: wp.array[float],
-    dof_upper: wp.array[float],
-    dof_smooth: wp.array[float],
-    dof_prior: wp.array[float],
-    # Data in:
-    active: wp.array[int],
-    obs_px: wp.array2d[wp.vec2],
-    obs_w: wp.array2d[float],
-    sigma: wp.array[float],
-    smooth_w: wp.array[float],
-    kp_px: wp.array2d[wp.vec2],
-    dof: wp.array2d[float],
-    dof_pred: wp.array2d[float],
-    w_limit: float,
-    w_pose: float,
-    # Data out:
-    energy_out: wp.array[float],
-):
-    # One thread per (person, term): keypoints first, then DOFs. Atomic sums keep the tape free of loop-carried state.
-    p, t = wp.tid()
-    if active[p] == 0:
-        return
-    K = obs_w.shape[1]
-    if t < K:
-        r = kp_px[p, t] - obs_px[p, t]
-        s = sigma[p]
-        wp.atomic_add(energy_out, p, obs_w[p, t] * wp.exp(-wp.dot(r, r) / (s * s)))
-    else:
-        d = t - K
-        v = limit_violation(dof[p, d], dof_lower[d], dof_upper[d])
-        delta = dof[p, d] - dof_pred[p, d]
-        theta = dof[p, d]
-        e = -w_limit * v * v - smooth_w[p] * dof_smooth[d] * delta * delta - w_pose * dof_prior[d] * theta * theta
-        wp.atomic_add(energy_out, p, e)
-
-
-def _launch_energy_terms(model: Model, data: Data, w_limit: float, w_pose: float) -> None:
-    dev = data.active.device
-    wp.launch(_energy_zero, dim=data.person_capacity, inputs=[data.active], outputs=[data.energy], device=dev)
-    wp.launch(
-        _energy_terms,
-        dim=(data.person_capacity, model.keypoint_count + model.dof_count),
-        inputs=[
-            model.dof_lower,
-            model.dof_upper,
-            model.dof_smooth,
-            model.dof_prior,
-            data.active,
-            data.obs_px,
-            data.obs_w,
-            data.sigma,
-            data.smooth_w,
-            data.kp_px,
-            data.dof,
-            data.dof_pred,
-            float(w_limit),
-            float(w_pose),
-        ],
-        outputs=[data.energy],
-        device=dev,
-    )
-
-
-def energy(model: Model, data: Data, w_limit: float, w_pose: float = 0.0) -> None:
-    """E of Eq. 1 at ``data.dof`` for every active person into ``data.energy`` (runs FK and projection)."""
-    forward_kinematics(model, data)
-    project_keypoints(model, data)
-    _launch_energy_terms(model, data, w_limit, w_pose)
-
-
-def energy_gradient_tape(model: Model, data: Data, w_limit: float, grad_out: wp.array, w_pose: float = 0.0) -> None:
-    """dE/dθ [P, D] by reverse-mode automatic differentiation of FK → projection → energy (``wp.Tape``).
-
-    ``data`` must be allocated with ``requires_grad=True``.
+    ``smooth`` is w_A·s_d of the person, ``prior`` is w_P·prior_d.
     """
-    if not data.dof.requires_grad:
-        raise ValueError("energy_gradient_tape needs Data allocated with requires_grad=True")
-    tape = wp.Tape()
-    with tape:
-        energy(model, data, w_limit, w_pose)
-    tape.backward(grads={data.energy: wp.ones_like(data.energy)})
-    wp.copy(grad_out, data.dof.grad)
-    tape.zero()
+    v = limit_violation(theta, lo, hi)
+    delta = theta - pred
+    cost = w_limit * v * v + smooth * delta * delta + prior * theta * theta
+    h = smooth + prior
+    if v != 0.0:
+        h += w_limit
+    return wp.vec3(cost, smooth * delta + w_limit * v + prior * theta, h)
 
 
-@wp.kernel
-def _energy_gradient(
-    # Model:
-    joint_parent: wp.array[int],
-    joint_dof_start: wp.array[int],
-    joint_dof_count: wp.array[int],
-    joint_scale_dof: wp.array[int],
-    dof_kind: wp.array[int],
-    dof_lower: wp.array[float],
-    dof_upper: wp.array[float],
-    dof_smooth: wp.array[float],
-    dof_prior: wp.array[float],
-    kp_joint: wp.array[int],
-    # Data in:
-    active: wp.array[int],
-    kp_offset: wp.array2d[wp.vec3],
-    camera: wp.array[wp.vec4],
-    obs_px: wp.array2d[wp.vec2],
-    obs_w: wp.array2d[float],
-    sigma: wp.array[float],
-    smooth_w: wp.array[float],
-    dof: wp.array2d[float],
-    dof_pred: wp.array2d[float],
-    joint_pos: wp.array2d[wp.vec3],
-    joint_rot: wp.array2d[wp.quat],
-    dof_axis_w: wp.array2d[wp.vec3],
-    dof_pivot_w: wp.array2d[wp.vec3],
-    w_limit: float,
-    w_pose: float,
-    # Data out:
-    grad_out: wp.array2d[float],
-):
-    p = wp.tid()
-    if active[p] == 0:
-        return
-    for d in range(dof.shape[1]):
-        v = limit_violation(dof[p, d], dof_lower[d], dof_upper[d])
-        delta = dof[p, d] - dof_pred[p, d]
-        prior = 2.0 * w_pose * dof_prior[d] * dof[p, d]
-        grad_out[p, d] = -2.0 * w_limit * v - 2.0 * smooth_w[p] * dof_smooth[d] * delta - prior
-    s2 = sigma[p] * sigma[p]
-    cam = camera[p]
-    for k in range(kp_joint.shape[0]):
+@wp.func
+def person_dof_terms(p: int, d: int, model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float),
+                     w_limit: float, w_pose: float) -> wp.vec3:  # fmt: skip
+    """:func:`dof_terms` of DOF d of person p."""
+    return dof_terms(dof_in[p, d], inputs_in.dof_pred[p, d], model.dof_lower[d], model.dof_upper[d],
+                     inputs_in.smooth_w[p] * model.dof_smooth[d], w_pose * model.dof_prior[d], w_limit)  # fmt: skip
+
+
+@wp.func
+def fit_cost(w: float, r2: float, s2: float) -> float:
+    """One keypoint's Welsch cost w(1 − exp(−r²/σ²)) (r² [px²], σ² [px²])."""
+    return w * (1.0 - wp.exp(-r2 / s2))
+
+
+@wp.func
+def fit_weight(w: float, r2: float, s2: float) -> float:
+    """The IRLS weight ω = w/σ²·exp(−r²/σ²) [1/px²] that makes ½ω·r² osculate the Welsch cost."""
+    return w / s2 * wp.exp(-r2 / s2)
+
+
+@wp.func
+def keypoint_residual(p: int, k: int, model: ModelArrays, inputs_in: PersonInputs, kin_in: Kinematics) -> wp.vec2:
+    """Reprojection residual r = Φ(f_k(θ)) − j_k [px] of keypoint k of person p (FK evaluated)."""
+    x = keypoint_world(p, k, model, inputs_in, kin_in)
+    return project_point(x, inputs_in.camera[p]) - inputs_in.obs_px[p, k]
+
+
+@wp.func
+def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float),
+                     kin_in: Kinematics, w_limit: float, w_pose: float,
+                     r2_out: wp.array2d(dtype=float)) -> float:  # fmt: skip
+    """Squared reprojection errors [px²] into r2_out[p]; returns the σ-independent part w_L·E_L + w_A·E_A + w_P·E_P."""
+    for k in range(model.kp_joint.shape[0]):
+        r = keypoint_residual(p, k, model, inputs_in, kin_in)
+        r2_out[p, k] = wp.dot(r, r)
+    prior = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    for d in range(dof_in.shape[1]):
+        prior += person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)[0]
+    return prior
+
+
+@wp.func
+def fit_total(p: int, sigma_p: float, obs_w: wp.array2d(dtype=float), r2_in: wp.array2d(dtype=float)) -> float:
+    """Σ_k w_k (1 − exp(−r_k²/σ²)): the Welsch form of −E_FIT (up to the constant Σ w)."""
+    f = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    s2 = sigma_p * sigma_p
+    for k in range(obs_w.shape[1]):
         w = obs_w[p, k]
         if w > 0.0:
-            x = keypoint_world(p, k, kp_joint, kp_offset, joint_pos, joint_rot)
-            r = project_point(x, cam) - obs_px[p, k]
-            # dE_k/du = w·exp(−r²/σ²)·(−2r/σ²)
-            de = r * (-2.0 * w * wp.exp(-wp.dot(r, r) / s2) / s2)
+            f += fit_cost(w, r2_in[p, k], s2)
+    return f
+
+
+@wp.func
+def weight_total(p: int, obs_w: wp.array2d(dtype=float)) -> float:
+    """Σ_k w_k: the largest E_FIT (every keypoint hit exactly)."""
+    s = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    for k in range(obs_w.shape[1]):
+        s += wp.max(obs_w[p, k], 0.0)
+    return s
+
+
+@wp.func
+def keypoint_linearisation(p: int, k: int, sigma_p: float, model: ModelArrays, inputs_in: PersonInputs,
+                           kin_in: Kinematics) -> wp.vec3:  # fmt: skip
+    """(r_u, r_v, ω) of keypoint k at σ: its residual [px] and IRLS weight [1/px²] (ω = 0 for a missing keypoint)."""
+    w = inputs_in.obs_w[p, k]
+    if w <= 0.0:
+        return wp.vec3(0.0)
+    r = keypoint_residual(p, k, model, inputs_in, kin_in)
+    return wp.vec3(r[0], r[1], fit_weight(w, wp.dot(r, r), sigma_p * sigma_p))
+
+
+@wp.func
+def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: PersonInputs,
+                     dof_in: wp.array2d(dtype=float), kin_in: Kinematics, w_limit: float, w_pose: float,
+                     rows: wp.array2d(dtype=wp.vec2), hess_out: wp.array3d(dtype=float),
+                     grad_out: wp.array2d(dtype=float)):  # fmt: skip
+    """g = ½∇F and the lower triangle of H (see the module docstring) of person p, by one thread.
+
+    Only the DOFs on a keypoint's chain have non-zero columns: they are gathered into ``rows[p]`` ([P, C]
+    scratch), so the rank-2 update touches C² entries instead of D².
+    """
+    D = dof_in.shape[1]
+    for a in range(D):
+        grad_out[p, a] = 0.0
+        for b in range(a + 1):
+            hess_out[p, a, b] = 0.0
+    cam = inputs_in.camera[p]
+    for k in range(model.kp_joint.shape[0]):
+        if inputs_in.obs_w[p, k] > 0.0:
+            lin = keypoint_linearisation(p, k, sigma_p, model, inputs_in, kin_in)
+            omega = lin[2]
+            r = wp.vec2(lin[0], lin[1])
+            x = keypoint_world(p, k, model, inputs_in, kin_in)
             ju = project_jacobian_u(x, cam)
             jv = project_jacobian_v(x, cam)
-            j = kp_joint[k]
-            while j >= 0:
-                start = joint_dof_start[j]
-                for i in range(joint_dof_count[j]):
-                    d = start + i
-                    dx = point_dof_derivative(d, x, dof_kind, dof_axis_w[p, d], dof_pivot_w[p, d])
-                    grad_out[p, d] = grad_out[p, d] + de[0] * wp.dot(ju, dx) + de[1] * wp.dot(jv, dx)
-                sd = joint_scale_dof[j]
-                if sd >= 0:
-                    bw = bone_world(p, j, sd, joint_parent, dof, joint_pos)
-                    grad_out[p, sd] = grad_out[p, sd] + de[0] * wp.dot(ju, bw) + de[1] * wp.dot(jv, bw)
-                j = joint_parent[j]
+            n = int(0)  # noqa: UP018 (a dynamic Warp variable)
+            for i in range(model.kp_chain_dof.shape[1]):
+                if model.kp_chain_dof[k, i] >= 0:
+                    dx = chain_derivative(p, k, i, x, model, dof_in, kin_in)
+                    rows[p, i] = wp.vec2(wp.dot(ju, dx), wp.dot(jv, dx))
+                    n = i + 1
+            for a in range(n):
+                da = model.kp_chain_dof[k, a]
+                ra = rows[p, a]
+                grad_out[p, da] = grad_out[p, da] + omega * wp.dot(ra, r)
+                for b in range(n):
+                    db = model.kp_chain_dof[k, b]
+                    # A scale shared by several bones of the chain appears once per bone: the sums add its columns.
+                    if db <= da:
+                        hess_out[p, da, db] = hess_out[p, da, db] + omega * wp.dot(ra, rows[p, b])
+    for d in range(D):
+        t = person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)
+        hess_out[p, d, d] = hess_out[p, d, d] + t[2]
+        grad_out[p, d] = grad_out[p, d] + t[1]
 
 
-def energy_gradient(model: Model, data: Data, w_limit: float, grad_out: wp.array, w_pose: float = 0.0) -> None:
-    """dE/dθ [P, D] from the analytic Jacobian (runs FK first)."""
-    forward_kinematics(model, data)
+@wp.kernel
+def _energy(model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float), w_limit: float,
+            w_pose: float, kin_out: Kinematics, r2_out: wp.array2d(dtype=float),
+            energy_out: wp.array(dtype=float)):  # fmt: skip
+    p = wp.tid()
+    if inputs_in.active[p] == 0:
+        return
+    fk_person(p, model, inputs_in, dof_in, kin_out)
+    prior = person_residuals(p, model, inputs_in, dof_in, kin_out, w_limit, w_pose, r2_out)
+    f = fit_total(p, inputs_in.sigma[p], inputs_in.obs_w, r2_out) + prior
+    energy_out[p] = weight_total(p, inputs_in.obs_w) - f
+
+
+def energy(model: Model, data: Data, params: SolveParams) -> None:
+    """E of Eq. 1 at ``data.dof`` and σ = ``data.inputs.sigma`` for every active person into ``data.energy``.
+
+    Runs FK (into ``data.kin``); the cost is the one the solvers minimise (E = Σ w − F).
+    """
+    r2 = wp.zeros((data.person_capacity, model.keypoint_count), dtype=float, device=data.device)
     wp.launch(
-        _energy_gradient,
+        _energy,
         dim=data.person_capacity,
-        inputs=[
-            model.joint_parent,
-            model.joint_dof_start,
-            model.joint_dof_count,
-            model.joint_scale_dof,
-            model.dof_kind,
-            model.dof_lower,
-            model.dof_upper,
-            model.dof_smooth,
-            model.dof_prior,
-            model.kp_joint,
-            data.active,
-            data.kp_offset,
-            data.camera,
-            data.obs_px,
-            data.obs_w,
-            data.sigma,
-            data.smooth_w,
-            data.dof,
-            data.dof_pred,
-            data.joint_pos,
-            data.joint_rot,
-            data.dof_axis_w,
-            data.dof_pivot_w,
-            float(w_limit),
-            float(w_pose),
-        ],
-        outputs=[grad_out],
-        device=data.active.device,
+        inputs=[model.arrays, data.inputs, data.dof, float(params.w_limit), float(params.w_pose)],
+        outputs=[data.kin, r2, data.energy],
+        device=data.device,
     )

@@ -1,128 +1,178 @@
-"""Model (the kinematic tree, shared by all persons) and Data (per-person state and scratch) for the kernels.
+"""The arrays the kernels work on: the Model (the kinematic tree, shared by all persons) and the per-person Data.
 
-Sizes: ``P`` person capacity, ``J`` joints, ``D`` degrees of freedom, ``K`` keypoints of the active layout.
+Sizes: ``P`` person capacity, ``J`` joints, ``D`` degrees of freedom, ``K`` keypoints of the active layout, ``C``
+the longest keypoint chain (the DOFs that move one keypoint).
+
 The root is joint 0; its first three DOFs are translations along the camera axes [m]; joint DOFs are rotations
 [rad] about a unit axis of the joint's parent frame, applied in DOF order; segment-scale DOFs θ make the bones of
 their group (1 + θ) times their rest length.
+
+Kernels take whole groups of arrays as Warp structs: ``model: ModelArrays`` and ``inputs_in: PersonInputs`` are
+only read; a struct or array named ``..._out`` is written (and may be read back by the same kernel); ``..._in``
+is read only. The Python wrappers :class:`Model` and :class:`Data` carry the structs with their sizes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from enum import IntEnum
 
 import numpy as np
 import warp as wp
 
-DOF_ROTATION = 0
-DOF_TRANSLATION = 1
-DOF_SCALE = 2
+
+class DofKind(IntEnum):
+    """What a degree of freedom moves: the one definition, used by the skeleton files and the kernels."""
+
+    ROTATION = 0
+    TRANSLATION = 1
+    SCALE = 2
+
+
+DOF_ROTATION = wp.constant(int(DofKind.ROTATION))
+DOF_TRANSLATION = wp.constant(int(DofKind.TRANSLATION))
+DOF_SCALE = wp.constant(int(DofKind.SCALE))
+
+
+@wp.struct
+class ModelArrays:
+    """The kinematic tree and keypoint attachment, identical for every person (read by every kernel).
+
+    joint_parent: parent joint, -1 for the root, [J] int. joint_dof_start / joint_dof_count: first DOF and number
+    of rotation/translation DOFs of each joint, [J] int. joint_scale_dof: scale DOF of the bone ending at each
+    joint, -1 for none, [J] int. dof_kind: :class:`DofKind`, [D] int. dof_axis: rotation axis in the parent frame
+    (translations: camera axis), [D] vec3. dof_lower / dof_upper: limits [rad or m], [D]. dof_smooth: per-DOF
+    weight of the smoothness term [1/rad² or 1/m²], [D]. dof_prior: per-DOF weight of the pose prior
+    E_P = Σ_d prior_d·θ_d² [1/rad²], [D]. kp_joint: joint carrying each keypoint, [K] int. kp_chain_dof: the DOFs
+    that move each keypoint, from its joint up to the root (rotations/translations of a joint, then its bone's
+    scale), -1 after the end, [K, C] int. kp_chain_joint: the joint of each chain entry, [K, C] int.
+    """
+
+    joint_parent: wp.array(dtype=int)
+    joint_dof_start: wp.array(dtype=int)
+    joint_dof_count: wp.array(dtype=int)
+    joint_scale_dof: wp.array(dtype=int)
+    dof_kind: wp.array(dtype=int)
+    dof_axis: wp.array(dtype=wp.vec3)
+    dof_lower: wp.array(dtype=float)
+    dof_upper: wp.array(dtype=float)
+    dof_smooth: wp.array(dtype=float)
+    dof_prior: wp.array(dtype=float)
+    kp_joint: wp.array(dtype=int)
+    kp_chain_dof: wp.array2d(dtype=int)
+    kp_chain_joint: wp.array2d(dtype=int)
+
+
+@wp.struct
+class PersonInputs:
+    """What the kernels read for each person: the personalised skeleton and this frame's observations, all [P, ...].
+
+    bone_offset: rest offset of each joint from its parent, parent frame [m], [P, J] vec3. kp_offset: keypoint
+    offset in its joint's frame [m], [P, K] vec3. root_base: constant rotation body → camera, [P] quat (x, y, z, w).
+    camera: pinhole intrinsics (fx, fy, cx, cy) [px], [P] vec4. active: 1 for slots to compute, 0 for slots left
+    untouched, [P] int. obs_px: observed (undistorted) keypoints [px], [P, K] vec2. obs_w: keypoint confidences,
+    0 for missing, [P, K]. sigma: width of the Gaussian fit term [px], [P]. sigma_start: σ at the first solver
+    iteration (annealed to ``sigma``) [px], [P]. smooth_w: weight of the smoothness term (0 without history), [P].
+    dof_pred: the motion prediction θ̂ of the pose [m, rad], [P, D].
+    """
+
+    bone_offset: wp.array2d(dtype=wp.vec3)
+    kp_offset: wp.array2d(dtype=wp.vec3)
+    root_base: wp.array(dtype=wp.quat)
+    camera: wp.array(dtype=wp.vec4)
+    active: wp.array(dtype=int)
+    obs_px: wp.array2d(dtype=wp.vec2)
+    obs_w: wp.array2d(dtype=float)
+    sigma: wp.array(dtype=float)
+    sigma_start: wp.array(dtype=float)
+    smooth_w: wp.array(dtype=float)
+    dof_pred: wp.array2d(dtype=float)
+
+
+@wp.struct
+class Kinematics:
+    """Forward kinematics of every person, camera frame, [P, ...] (written by FK, read by the Jacobians).
+
+    joint_pos: joint positions [m], [P, J] vec3. joint_rot: joint orientations (body to camera), [P, J] quat.
+    dof_axis: each DOF's axis in the camera frame, [P, D] vec3. dof_pivot: the point it turns about [m], [P, D] vec3.
+    """
+
+    joint_pos: wp.array2d(dtype=wp.vec3)
+    joint_rot: wp.array2d(dtype=wp.quat)
+    dof_axis: wp.array2d(dtype=wp.vec3)
+    dof_pivot: wp.array2d(dtype=wp.vec3)
+
+
+def struct_arrays(s) -> dict[str, wp.array]:
+    """The arrays of a Warp struct instance by field name."""
+    return {name: getattr(s, name) for name in s._cls.vars}
+
+
+def _sliced(s, start: int, stop: int):
+    out = type(s)()
+    for name, arr in struct_arrays(s).items():
+        setattr(out, name, arr[start:stop])
+    return out
 
 
 @dataclass
 class Model:
-    """The kinematic tree and keypoint attachment, identical for every person.
+    """A kinematic tree on a device: the ``ModelArrays`` struct the kernels read, with its sizes."""
 
-    Attributes:
-        joint_parent: parent joint, -1 for the root, shape [J], int.
-        joint_dof_start: first DOF of each joint, shape [J], int.
-        joint_dof_count: number of rotation/translation DOFs of each joint, shape [J], int.
-        joint_scale_dof: the scale DOF of the bone ending at each joint, -1 for none, shape [J], int.
-        dof_kind: DOF_ROTATION, DOF_TRANSLATION or DOF_SCALE, shape [D], int.
-        dof_axis: rotation axis in the parent frame (translations: camera axis), shape [D], vec3.
-        dof_lower: lower limit [rad or m], shape [D], float.
-        dof_upper: upper limit [rad or m], shape [D], float.
-        dof_smooth: per-DOF weight of the smoothness term [1/rad² or 1/m²], shape [D], float.
-        dof_prior: per-DOF weight of the pose prior E_P = Σ_d prior_d·θ_d² (0 for the root) [1/rad²], shape [D].
-        kp_joint: joint carrying each keypoint, shape [K], int.
-    """
-
-    joint_parent: wp.array
-    joint_dof_start: wp.array
-    joint_dof_count: wp.array
-    joint_scale_dof: wp.array
-    dof_kind: wp.array
-    dof_axis: wp.array
-    dof_lower: wp.array
-    dof_upper: wp.array
-    dof_smooth: wp.array
-    dof_prior: wp.array
-    kp_joint: wp.array
+    arrays: ModelArrays
+    joint_count: int
+    dof_count: int
+    keypoint_count: int
+    chain_length: int
+    """C: the most DOFs that move one keypoint."""
 
     @property
-    def joint_count(self) -> int:
-        return self.joint_parent.shape[0]
-
-    @property
-    def dof_count(self) -> int:
-        return self.dof_kind.shape[0]
-
-    @property
-    def keypoint_count(self) -> int:
-        return self.kp_joint.shape[0]
+    def device(self):
+        return self.arrays.joint_parent.device
 
 
 @dataclass
 class Data:
-    """Per-person state, inputs, outputs and solver scratch; every array is [P, ...].
+    """Per-person state of P slots: inputs, the pose, FK and outputs (every array [P, ...]).
 
-    Person model:
-        bone_offset: rest offset of each joint from its parent, parent frame [m], shape [P, J], vec3.
-        kp_offset: keypoint offset in its joint's frame [m], shape [P, K], vec3.
-        root_base: constant rotation from the body frame to the camera frame, shape [P], quat (x, y, z, w).
-        camera: pinhole intrinsics (fx, fy, cx, cy) [px], shape [P], vec4.
-    State and inputs:
-        active: 1 for slots to compute, 0 for slots left untouched, shape [P], int.
-        dof: pose parameters [m, rad], shape [P, D], float.
-        dof_pred: constant-velocity prediction of the pose, shape [P, D], float.
-        obs_px: observed 2D keypoints (undistorted) [px], shape [P, K], vec2.
-        obs_w: keypoint confidences, 0 for missing, shape [P, K], float.
-        sigma: width of the Gaussian fit term [px], shape [P], float.
-        sigma_start: sigma at the first solver iteration (annealed to ``sigma``) [px], shape [P], float.
-        smooth_w: weight of the smoothness term per person (0 without history), shape [P], float.
-    Outputs:
-        joint_pos: joint positions, camera frame [m], shape [P, J], vec3.
-        joint_rot: joint orientations (body to camera), shape [P, J], quat.
-        kp_px: reprojected keypoints [px], shape [P, K], vec2.
-        energy: energy E of Eq. 1 at the solution, shape [P], float.
-    Scratch (solver and Jacobian):
-        dof_axis_w, dof_pivot_w: DOF axis and pivot in the camera frame, shape [P, D], vec3.
-        hess, chol: normal matrix and its factor, shape [P, D, D], float.
-        grad, best, step: shape [P, D], float.
-        jac_idx: shape [P, D], int; jac_row: shape [P, D], vec2.
-        kp_r2, best_r2: squared reprojection errors [px²] at the candidate and at the best pose, shape [P, K].
+    Attributes:
+        inputs: :class:`PersonInputs` (read by the kernels).
+        dof: the pose [m, rad], [P, D]: the solve's warm start in, its solution out.
+        kin: :class:`Kinematics` at the last evaluated pose.
+        kp_px: reprojected keypoints [px], [P, K] vec2.
+        energy: E of Eq. 1 at the solution, [P].
     """
 
-    bone_offset: wp.array
-    kp_offset: wp.array
-    root_base: wp.array
-    camera: wp.array
-    active: wp.array
+    inputs: PersonInputs
     dof: wp.array
-    dof_pred: wp.array
-    obs_px: wp.array
-    obs_w: wp.array
-    sigma: wp.array
-    sigma_start: wp.array
-    smooth_w: wp.array
-    joint_pos: wp.array
-    joint_rot: wp.array
+    kin: Kinematics
     kp_px: wp.array
     energy: wp.array
-    dof_axis_w: wp.array
-    dof_pivot_w: wp.array
-    hess: wp.array
-    chol: wp.array
-    grad: wp.array
-    best: wp.array
-    step: wp.array
-    jac_idx: wp.array
-    jac_row: wp.array
-    kp_r2: wp.array
-    best_r2: wp.array
 
     @property
     def person_capacity(self) -> int:
-        return self.active.shape[0]
+        return self.inputs.active.shape[0]
+
+    @property
+    def device(self):
+        return self.inputs.active.device
+
+    def arrays(self) -> dict[str, wp.array]:
+        """Every array by a dotted name (``inputs.obs_px``, ``dof``, ...), for resizing and copying slots."""
+        out = {f"inputs.{k}": v for k, v in struct_arrays(self.inputs).items()}
+        out.update({f"kin.{k}": v for k, v in struct_arrays(self.kin).items()})
+        out.update(dof=self.dof, kp_px=self.kp_px, energy=self.energy)
+        return out
+
+    def view(self, start: int, stop: int) -> Data:
+        """Slots ``start:stop`` as a Data sharing this one's memory (a batch's sequences side by side)."""
+        return Data(
+            inputs=_sliced(self.inputs, start, stop),
+            dof=self.dof[start:stop],
+            kin=_sliced(self.kin, start, stop),
+            kp_px=self.kp_px[start:stop],
+            energy=self.energy[start:stop],
+        )
 
 
 @dataclass
@@ -130,6 +180,7 @@ class SolveParams:
     """Scalar settings of a batched solve.
 
     Attributes:
+        method: ``"lm"`` (Levenberg–Marquardt/IRLS) or ``"gradient"`` (the paper's gradient ascent).
         iterations: solver iterations per frame (fixed, so the solve can be captured in a CUDA graph).
         w_limit: weight w_L of the joint-limit term E_L.
         w_pose: weight w_P of the pose prior E_P (not in the paper; 0 reproduces Eq. 1).
@@ -137,11 +188,49 @@ class SolveParams:
         step: gradient-ascent step, a fraction of the Jacobi-preconditioned Newton step.
     """
 
+    method: str = "lm"
     iterations: int = 10
     w_limit: float = 0.1
     w_pose: float = 0.0
     lm_lambda: float = 1.0e-2
     step: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.method not in ("lm", "gradient"):
+            raise ValueError(f"SolveParams.method must be 'lm' or 'gradient', got {self.method!r}")
+        if self.iterations < 0:
+            raise ValueError(f"SolveParams.iterations must be >= 0, got {self.iterations}")
+
+
+def keypoint_chains(
+    joint_parent: np.ndarray,
+    joint_dof_start: np.ndarray,
+    joint_dof_count: np.ndarray,
+    joint_scale_dof: np.ndarray,
+    kp_joint: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The DOFs (and their joints) that move each keypoint, [K, C] each, padded with -1.
+
+    The order is the walk from the keypoint's joint to the root: a joint's rotations/translations, then the scale
+    of the bone ending at it. A scale shared by several bones of one chain appears once per bone (the Jacobian
+    adds their columns).
+    """
+    chains = []
+    for j0 in kp_joint:
+        entries, j = [], int(j0)
+        while j >= 0:
+            entries += [(d, j) for d in range(joint_dof_start[j], joint_dof_start[j] + joint_dof_count[j])]
+            if joint_scale_dof[j] >= 0:
+                entries.append((int(joint_scale_dof[j]), j))
+            j = int(joint_parent[j])
+        chains.append(entries)
+    C = max([len(c) for c in chains] + [1])
+    dof = np.full((len(chains), C), -1, np.int32)
+    joint = np.full((len(chains), C), -1, np.int32)
+    for k, c in enumerate(chains):
+        for i, (d, j) in enumerate(c):
+            dof[k, i], joint[k, i] = d, j
+    return dof, joint
 
 
 def make_model(
@@ -154,81 +243,67 @@ def make_model(
     dof_upper: np.ndarray,
     dof_smooth: np.ndarray,
     kp_joint: np.ndarray,
+    *,
     dof_prior: np.ndarray | None = None,
     joint_scale_dof: np.ndarray | None = None,
     device: wp.context.Devicelike = None,
 ) -> Model:
-    """Build a Model on ``device`` from NumPy arrays (shapes as in :class:`Model`)."""
+    """Build a Model on ``device`` from NumPy arrays (shapes as in :class:`ModelArrays`)."""
     parent = np.asarray(joint_parent, dtype=np.int32)
     if parent.ndim != 1 or parent[0] != -1 or np.any(parent[1:] >= np.arange(1, len(parent))):
         raise ValueError("joint_parent must be 1-D, topological, with parent[0] == -1")
-    if np.any(np.asarray(dof_kind)[:3] != DOF_TRANSLATION):
+    kind = np.asarray(dof_kind, np.int32)
+    if np.any(kind[:3] != DofKind.TRANSLATION):
         raise ValueError("the first three DOFs must be the root's translations")
+    D = len(kind)
+    start = np.asarray(joint_dof_start, np.int32)
+    count = np.asarray(joint_dof_count, np.int32)
+    scale = np.asarray(joint_scale_dof if joint_scale_dof is not None else np.full(len(parent), -1), np.int32)
+    kpj = np.asarray(kp_joint, np.int32)
+    chain_dof, chain_joint = keypoint_chains(parent, start, count, scale, kpj)
 
     def arr(a, dtype):
         return wp.array(np.asarray(a), dtype=dtype, device=device)
 
-    return Model(
-        joint_parent=arr(parent, wp.int32),
-        joint_dof_start=arr(np.asarray(joint_dof_start, np.int32), wp.int32),
-        joint_dof_count=arr(np.asarray(joint_dof_count, np.int32), wp.int32),
-        joint_scale_dof=arr(
-            np.asarray(joint_scale_dof if joint_scale_dof is not None else np.full(len(parent), -1), np.int32),
-            wp.int32,
-        ),
-        dof_kind=arr(np.asarray(dof_kind, np.int32), wp.int32),
-        dof_axis=arr(np.asarray(dof_axis, np.float32).reshape(-1, 3), wp.vec3),
-        dof_lower=arr(np.asarray(dof_lower, np.float32), wp.float32),
-        dof_upper=arr(np.asarray(dof_upper, np.float32), wp.float32),
-        dof_smooth=arr(np.asarray(dof_smooth, np.float32), wp.float32),
-        dof_prior=arr(
-            np.asarray(dof_prior if dof_prior is not None else np.zeros(len(dof_kind)), np.float32), wp.float32
-        ),
-        kp_joint=arr(np.asarray(kp_joint, np.int32), wp.int32),
-    )
+    m = ModelArrays()
+    m.joint_parent = arr(parent, wp.int32)
+    m.joint_dof_start = arr(start, wp.int32)
+    m.joint_dof_count = arr(count, wp.int32)
+    m.joint_scale_dof = arr(scale, wp.int32)
+    m.dof_kind = arr(kind, wp.int32)
+    m.dof_axis = arr(np.asarray(dof_axis, np.float32).reshape(-1, 3), wp.vec3)
+    m.dof_lower = arr(np.asarray(dof_lower, np.float32), wp.float32)
+    m.dof_upper = arr(np.asarray(dof_upper, np.float32), wp.float32)
+    m.dof_smooth = arr(np.asarray(dof_smooth, np.float32), wp.float32)
+    m.dof_prior = arr(np.asarray(dof_prior if dof_prior is not None else np.zeros(D), np.float32), wp.float32)
+    m.kp_joint = arr(kpj, wp.int32)
+    m.kp_chain_dof = arr(chain_dof, wp.int32)
+    m.kp_chain_joint = arr(chain_joint, wp.int32)
+    return Model(m, len(parent), D, len(kpj), chain_dof.shape[1])
 
 
-def make_data(
-    model: Model, person_capacity: int, device: wp.context.Devicelike = None, requires_grad: bool = False
-) -> Data:
-    """Allocate zeroed Data for ``person_capacity`` slots (all inactive, identity root_base)."""
+def make_data(model: Model, person_capacity: int, device: wp.context.Devicelike = None) -> Data:
+    """Allocate zeroed Data for ``person_capacity`` slots (all inactive, identity root_base, σ = 10 px)."""
     P, J, D, K = person_capacity, model.joint_count, model.dof_count, model.keypoint_count
 
-    def z(shape, dtype, grad=False):
-        return wp.zeros(shape, dtype=dtype, device=device, requires_grad=requires_grad and grad)
+    def z(shape, dtype):
+        return wp.zeros(shape, dtype=dtype, device=device)
 
-    data = Data(
-        bone_offset=z((P, J), wp.vec3),
-        kp_offset=z((P, K), wp.vec3),
-        root_base=wp.array(np.tile(np.array([0, 0, 0, 1], np.float32), (P, 1)), dtype=wp.quat, device=device),
-        camera=z(P, wp.vec4),
-        active=z(P, wp.int32),
-        dof=z((P, D), wp.float32, True),
-        dof_pred=z((P, D), wp.float32),
-        obs_px=z((P, K), wp.vec2),
-        obs_w=z((P, K), wp.float32),
-        sigma=wp.full(P, 10.0, dtype=wp.float32, device=device),
-        sigma_start=wp.full(P, 10.0, dtype=wp.float32, device=device),
-        smooth_w=z(P, wp.float32),
-        joint_pos=z((P, J), wp.vec3, True),
-        joint_rot=z((P, J), wp.quat, True),
-        kp_px=z((P, K), wp.vec2, True),
-        energy=z(P, wp.float32, True),
-        dof_axis_w=z((P, D), wp.vec3, True),
-        dof_pivot_w=z((P, D), wp.vec3, True),
-        hess=z((P, D, D), wp.float32),
-        chol=z((P, D, D), wp.float32),
-        grad=z((P, D), wp.float32),
-        best=z((P, D), wp.float32),
-        step=z((P, D), wp.float32),
-        jac_idx=z((P, D), wp.int32),
-        jac_row=z((P, D), wp.vec2),
-        kp_r2=z((P, K), wp.float32),
-        best_r2=z((P, K), wp.float32),
-    )
-    return data
-
-
-def data_arrays(data: Data) -> dict[str, wp.array]:
-    """The arrays of ``data`` by field name (for resizing and copying slots)."""
-    return {f.name: getattr(data, f.name) for f in fields(data)}
+    inp = PersonInputs()
+    inp.bone_offset = z((P, J), wp.vec3)
+    inp.kp_offset = z((P, K), wp.vec3)
+    inp.root_base = wp.array(np.tile(np.array([0, 0, 0, 1], np.float32), (P, 1)), dtype=wp.quat, device=device)
+    inp.camera = z(P, wp.vec4)
+    inp.active = z(P, wp.int32)
+    inp.obs_px = z((P, K), wp.vec2)
+    inp.obs_w = z((P, K), wp.float32)
+    inp.sigma = wp.full(P, 10.0, dtype=wp.float32, device=device)
+    inp.sigma_start = wp.full(P, 10.0, dtype=wp.float32, device=device)
+    inp.smooth_w = z(P, wp.float32)
+    inp.dof_pred = z((P, D), wp.float32)
+    kin = Kinematics()
+    kin.joint_pos = z((P, J), wp.vec3)
+    kin.joint_rot = z((P, J), wp.quat)
+    kin.dof_axis = z((P, D), wp.vec3)
+    kin.dof_pivot = z((P, D), wp.vec3)
+    return Data(inputs=inp, dof=z((P, D), wp.float32), kin=kin, kp_px=z((P, K), wp.vec2), energy=z(P, wp.float32))

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
+from wtrack.kernels import make_data
 
 from wtrack import load_skeleton
-from wtrack.slots import allocate, build_model, person_offsets
+from wtrack.model import build_model, person_offsets
 
 CAMERA = np.array([1000.0, 1010.0, 640.0, 360.0], dtype=np.float32)  # fx, fy, cx, cy [px]
 FACING_CAMERA = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)  # x, y, z, w: body up (+y) to camera −y
@@ -21,27 +22,29 @@ def random_pose(skel, rng: np.random.Generator, depth: float = 3.0, spread: floa
     return dof
 
 
-def batch(persons: int, layout: str = "body25", seed: int = 0, requires_grad: bool = False, device: str = "cpu"):
+def batch(persons: int, layout: str = "body25", seed: int = 0, device: str = "cpu", w_pose: float = 0.0):
     """(skeleton, model, data, heights) with ``persons`` active random persons."""
     skel = load_skeleton()
     rng = np.random.default_rng(seed)
-    model = build_model(skel, layout, device=device)
-    data = allocate(model, persons, device=device, requires_grad=requires_grad)
+    model = build_model(skel, layout, w_pose=w_pose, device=device)
+    data = make_data(model, persons, device=device)
     heights = rng.uniform(1.5, 1.95, persons)
     bones, kps = person_offsets(skel, layout, heights)
     dofs = np.stack([random_pose(skel, rng) for _ in range(persons)])
-    data.bone_offset.assign(bones.astype(np.float32))
-    data.kp_offset.assign(kps.astype(np.float32))
-    data.root_base.assign(np.tile(FACING_CAMERA, (persons, 1)))
-    data.camera.assign(np.tile(CAMERA, (persons, 1)))
+    inp = data.inputs
+    inp.bone_offset.assign(bones.astype(np.float32))
+    inp.kp_offset.assign(kps.astype(np.float32))
+    inp.root_base.assign(np.tile(FACING_CAMERA, (persons, 1)))
+    inp.camera.assign(np.tile(CAMERA, (persons, 1)))
+    inp.active.assign(np.ones(persons, dtype=np.int32))
     data.dof.assign(dofs.astype(np.float32))
-    data.active.assign(np.ones(persons, dtype=np.int32))
     return skel, model, data, heights
 
 
 def set_observations(data, obs: np.ndarray, conf: np.ndarray, sigma: float = 30.0) -> None:
-    data.obs_px.assign(obs.astype(np.float32))
-    data.obs_w.assign(conf.astype(np.float32))
-    data.sigma.fill_(sigma)
-    data.sigma_start.fill_(sigma)
+    inp = data.inputs
+    inp.obs_px.assign(obs.astype(np.float32))
+    inp.obs_w.assign(conf.astype(np.float32))
+    inp.sigma.fill_(sigma)
+    inp.sigma_start.fill_(sigma)
     wp.synchronize()

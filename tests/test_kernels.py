@@ -7,15 +7,18 @@ import numpy as np
 import pytest
 import warp as wp
 from wtrack.kernels import (
+    SolveParams,
+    choose_implementation,
     energy,
-    energy_gradient,
-    energy_gradient_tape,
     forward_kinematics,
+    linearize,
+    make_scratch,
     project_keypoints,
     residual_jacobian,
+    solve,
 )
 
-from wtrack.slots import smooth_weights
+from wtrack.synth import solve_problem
 
 from . import reference as ref
 from .helpers import CAMERA, batch, set_observations
@@ -38,10 +41,11 @@ def test_fk_matches_numpy():
     """Warp FK equals an independent NumPy FK for random poses and sizes."""
     skel, model, data, _ = batch(5)
     forward_kinematics(model, data)
-    pos = data.joint_pos.numpy()
-    rot = data.joint_rot.numpy()
+    pos = data.kin.joint_pos.numpy()
+    rot = data.kin.joint_rot.numpy()
+    inp = data.inputs
     for p in range(5):
-        want_pos, want_rot = ref.fk(skel, data.dof.numpy()[p], data.bone_offset.numpy()[p], data.root_base.numpy()[p])
+        want_pos, want_rot = ref.fk(skel, data.dof.numpy()[p], inp.bone_offset.numpy()[p], inp.root_base.numpy()[p])
         np.testing.assert_allclose(pos[p], want_pos, atol=FK_ATOL_M)
         got_rot = np.stack([ref.quat_matrix(q) for q in rot[p]])
         np.testing.assert_allclose(got_rot, want_rot, atol=1e-5)
@@ -54,81 +58,107 @@ def test_projection_matches_opencv():
     project_keypoints(model, data)
     got = data.kp_px.numpy()
     K = np.array([[CAMERA[0], 0, CAMERA[2]], [0, CAMERA[1], CAMERA[3]], [0, 0, 1]], dtype=np.float64)
-    jp, jr = data.joint_pos.numpy().astype(np.float64), data.joint_rot.numpy().astype(np.float64)
+    jp, jr = data.kin.joint_pos.numpy().astype(np.float64), data.kin.joint_rot.numpy().astype(np.float64)
     kj = skel.site_joint[skel.layout_sites("halpe26")]
     for p in range(3):
         rmat = np.stack([ref.quat_matrix(q) for q in jr[p, kj]])
-        x = jp[p, kj] + np.einsum("kab,kb->ka", rmat, data.kp_offset.numpy()[p].astype(np.float64))
+        x = jp[p, kj] + np.einsum("kab,kb->ka", rmat, data.inputs.kp_offset.numpy()[p].astype(np.float64))
         want, _ = cv2.projectPoints(x, np.zeros(3), np.zeros(3), K, None)
         np.testing.assert_allclose(got[p], want[:, 0, :], atol=PROJ_ATOL_PX)
 
 
-def _random_observations(data, rng, noise_px=15.0):
-    kp = data.kp_px.numpy()
-    obs = kp + rng.normal(0, noise_px, kp.shape)
-    conf = rng.uniform(0.3, 1.0, kp.shape[:2])
-    conf[:, ::5] = 0.0  # some missing keypoints
-    return obs, conf
+IMPLEMENTATIONS = ("thread", "tiled")
+W_LIMIT, W_POSE = 0.3, 0.7
 
 
-def _prepare_energy(seed=1):
-    skel, model, data, _ = batch(3, layout="body25", seed=seed, requires_grad=True)
+def _energy_problem(seed=1):
+    """Three persons with noisy, partly missing observations, a prediction off the pose and violated limits, so
+    that every term of the energy is active."""
+    skel, model, data, _ = batch(3, layout="body25", seed=seed, w_pose=1.0)
     rng = np.random.default_rng(seed)
     forward_kinematics(model, data)
     project_keypoints(model, data)
-    obs, conf = _random_observations(data, rng)
-    set_observations(data, obs, conf, sigma=25.0)
+    kp = data.kp_px.numpy()
+    conf = rng.uniform(0.3, 1.0, kp.shape[:2])
+    conf[:, ::5] = 0.0  # missing keypoints
+    set_observations(data, kp + rng.normal(0, 15.0, kp.shape), conf, sigma=25.0)
     dof = data.dof.numpy()
-    # A prediction away from the pose and a pose outside some limits make every term active.
-    data.dof_pred.assign((dof + rng.normal(0, 0.05, dof.shape)).astype(np.float32))
+    data.inputs.dof_pred.assign((dof + rng.normal(0, 0.05, dof.shape)).astype(np.float32))
     dof[:, 20] = skel.dof_upper[20] + 0.2
+    dof[:, 8] = skel.dof_lower[8] - 0.1
     data.dof.assign(dof)
-    data.smooth_w.fill_(0.5)
+    data.inputs.smooth_w.fill_(0.5)
     return skel, model, data
 
 
-def _fd_energy_gradient(skel, data, w_limit):
-    """Central differences of the NumPy energy in float64."""
-    dof0 = data.dof.numpy().astype(np.float64)
-    pred = data.dof_pred.numpy().astype(np.float64)
-    obs, conf = data.obs_px.numpy(), data.obs_w.numpy()
-    sig = data.sigma.numpy()
-    bones, kps, bases = data.bone_offset.numpy(), data.kp_offset.numpy(), data.root_base.numpy()
-    sw = data.smooth_w.numpy()
+class Float64Cost:
+    """The cost F = Σ w(1 − exp(−r²/σ²)) + w_L·E_L + w_A·E_A + w_P·E_P of one person, in float64 NumPy."""
 
-    def e(p, dof):
-        px = _np_keypoints_px(skel, "body25", dof, bones[p], kps[p], bases[p])
-        r2 = np.sum((px - obs[p]) ** 2, axis=1)
-        fit = np.sum(conf[p] * np.exp(-r2 / sig[p] ** 2))
-        v = np.maximum(dof - skel.dof_upper, 0) + np.minimum(dof - skel.dof_lower, 0)
-        smooth = smooth_weights(skel)
-        return fit - w_limit * np.sum(v * v) - sw[p] * np.sum(smooth * (dof - pred[p]) ** 2)
+    def __init__(self, skel, model, data, p):
+        a = {k: v.numpy().astype(np.float64) for k, v in data.arrays().items()}
+        m = model.arrays
+        self.skel, self.p = skel, p
+        self.obs, self.w, self.sigma = a["inputs.obs_px"][p], a["inputs.obs_w"][p], a["inputs.sigma"][p]
+        self.pred, self.sw = a["inputs.dof_pred"][p], a["inputs.smooth_w"][p]
+        self.geom = a["inputs.bone_offset"][p], a["inputs.kp_offset"][p], a["inputs.root_base"][p]
+        self.lo, self.hi = m.dof_lower.numpy().astype(np.float64), m.dof_upper.numpy().astype(np.float64)
+        self.smooth, self.prior = m.dof_smooth.numpy().astype(np.float64), m.dof_prior.numpy().astype(np.float64)
+        self.dof = a["dof"][p]
 
-    g = np.zeros_like(dof0)
-    for p in range(dof0.shape[0]):
-        for d in range(dof0.shape[1]):
-            dp, dm = dof0[p].copy(), dof0[p].copy()
+    def residuals(self, dof):
+        return _np_keypoints_px(self.skel, "body25", dof, *self.geom) - self.obs
+
+    def dof_terms(self, dof):
+        v = np.maximum(dof - self.hi, 0) + np.minimum(dof - self.lo, 0)
+        return W_LIMIT * v * v + self.sw * self.smooth * (dof - self.pred) ** 2 + W_POSE * self.prior * dof * dof
+
+    def __call__(self, dof):
+        r2 = np.sum(self.residuals(dof) ** 2, axis=1)
+        return np.sum(self.w * (1 - np.exp(-r2 / self.sigma**2))) + np.sum(self.dof_terms(dof))
+
+    def gauss_newton(self):
+        """(½∇F by central differences, H = Σ ω JᵀJ + the DOF terms' ½ second derivatives) at the pose."""
+        D = len(self.dof)
+        half_grad, jac = np.zeros(D), np.zeros((2 * len(self.w), D))
+        for d in range(D):
+            dp, dm = self.dof.copy(), self.dof.copy()
             dp[d] += FD_EPS
             dm[d] -= FD_EPS
-            g[p, d] = (e(p, dp) - e(p, dm)) / (2 * FD_EPS)
-    return g, np.array([e(p, dof0[p]) for p in range(dof0.shape[0])])
+            half_grad[d] = (self(dp) - self(dm)) / (4 * FD_EPS)
+            jac[:, d] = ((self.residuals(dp) - self.residuals(dm)) / (2 * FD_EPS)).reshape(-1)
+        r2 = np.sum(self.residuals(self.dof) ** 2, axis=1)
+        omega = np.repeat(self.w / self.sigma**2 * np.exp(-r2 / self.sigma**2), 2)
+        v = np.maximum(self.dof - self.hi, 0) + np.minimum(self.dof - self.lo, 0)
+        diag = self.sw * self.smooth + W_POSE * self.prior + W_LIMIT * (v != 0)
+        return half_grad, jac.T @ (omega[:, None] * jac) + np.diag(diag)
 
 
-def test_energy_and_gradients_match_finite_differences():
-    """E matches NumPy; the tape gradient and the analytic gradient both match central differences."""
-    skel, model, data = _prepare_energy()
-    w_limit = 0.1
-    fd, e_ref = _fd_energy_gradient(skel, data, w_limit)
-    energy(model, data, w_limit)
-    np.testing.assert_allclose(data.energy.numpy(), e_ref, rtol=1e-4, atol=1e-4)
-    g_tape = wp.zeros_like(data.dof)
-    energy_gradient_tape(model, data, w_limit, g_tape)
-    g_an = wp.zeros_like(data.dof)
-    energy_gradient(model, data, w_limit, g_an)
-    scale = np.abs(fd).max()
-    np.testing.assert_allclose(g_tape.numpy(), fd, rtol=FD_RTOL, atol=FD_ATOL * scale)
-    np.testing.assert_allclose(g_an.numpy(), fd, rtol=FD_RTOL, atol=FD_ATOL * scale)
-    assert np.abs(fd).max() > 1e-2  # the check is not vacuous
+def test_energy_is_the_cost_the_solvers_minimise():
+    """energy() equals Σw − F of an independent float64 implementation of every term."""
+    skel, model, data = _energy_problem()
+    energy(model, data, SolveParams(w_limit=W_LIMIT, w_pose=W_POSE))
+    for p in range(3):
+        cost = Float64Cost(skel, model, data, p)
+        assert cost(cost.dof) > 1.0  # every term contributes
+        np.testing.assert_allclose(data.energy.numpy()[p], cost.w.sum() - cost(cost.dof), rtol=1e-4, atol=1e-3)
+
+
+@pytest.mark.parametrize("implementation", IMPLEMENTATIONS)
+def test_solver_linearisation_matches_finite_differences(implementation):
+    """The gradient and Gauss–Newton matrix that each solver implementation builds are those of the float64 cost
+    (central differences): the energy the solvers actually minimise, on both paths."""
+    skel, model, data = _energy_problem()
+    params = SolveParams(w_limit=W_LIMIT, w_pose=W_POSE)
+    scratch = make_scratch(model, 3, "cpu", implementation)
+    linearize(model, data, params, scratch)
+    D = model.dof_count
+    grad, hess = scratch.arrays.grad.numpy()[:, :D], np.tril(scratch.arrays.hess.numpy()[:, :D, :D])
+    for p in range(3):
+        want_g, want_h = Float64Cost(skel, model, data, p).gauss_newton()
+        scale = np.abs(want_g).max()
+        assert scale > 1e-2  # the check is not vacuous
+        np.testing.assert_allclose(grad[p], want_g, rtol=FD_RTOL, atol=FD_ATOL * scale)
+        np.testing.assert_allclose(hess[p], np.tril(want_h), rtol=FD_RTOL, atol=FD_ATOL * np.abs(want_h).max())
 
 
 def test_residual_jacobian_matches_finite_differences():
@@ -140,7 +170,8 @@ def test_residual_jacobian_matches_finite_differences():
     residual_jacobian(model, data, jac)
     got = jac.numpy()
     dof0 = data.dof.numpy().astype(np.float64)
-    bones, kps, bases = data.bone_offset.numpy(), data.kp_offset.numpy(), data.root_base.numpy()
+    inp = data.inputs
+    bones, kps, bases = inp.bone_offset.numpy(), inp.kp_offset.numpy(), inp.root_base.numpy()
     for p in range(P):
         fd = np.zeros((2 * K, D))
         for d in range(D):
@@ -153,49 +184,60 @@ def test_residual_jacobian_matches_finite_differences():
         np.testing.assert_allclose(got[p], fd, rtol=FD_RTOL, atol=FD_ATOL * np.abs(fd).max())
 
 
-@pytest.mark.parametrize("stage", ["fk", "project", "energy", "jacobian"])
+@pytest.mark.parametrize("stage", ["fk", "project", "energy", "jacobian", "solve-thread", "solve-tiled"])
 def test_inactive_slots_untouched(stage):
     """Kernels leave inactive slots' outputs exactly as they were."""
     skel, model, data, _ = batch(4)
     active = np.array([1, 0, 1, 0], dtype=np.int32)
-    data.active.assign(active)
-    sentinel_v3 = np.full((4, model.joint_count, 3), 7.0, np.float32)
-    data.joint_pos.assign(sentinel_v3)
+    data.inputs.active.assign(active)
+    data.kin.joint_pos.assign(np.full((4, model.joint_count, 3), 7.0, np.float32))
     data.kp_px.assign(np.full((4, model.keypoint_count, 2), 7.0, np.float32))
     data.energy.fill_(7.0)
     jac = wp.full((4, 2 * model.keypoint_count, model.dof_count), 7.0, dtype=float)
     if stage == "fk":
         forward_kinematics(model, data)
-        out = data.joint_pos.numpy()
+        out = data.kin.joint_pos.numpy()
     elif stage == "project":
         forward_kinematics(model, data)
         project_keypoints(model, data)
         out = data.kp_px.numpy()
     elif stage == "energy":
-        energy(model, data, 0.1)
+        energy(model, data, SolveParams())
         out = data.energy.numpy()
-    else:
+    elif stage == "jacobian":
         forward_kinematics(model, data)
         residual_jacobian(model, data, jac)
         out = jac.numpy()
+    else:
+        solve(model, data, SolveParams(iterations=3), make_scratch(model, 4, "cpu", stage.split("-")[1]))
+        out = data.kp_px.numpy()
     assert np.all(out[active == 0] == 7.0)
     assert not np.all(out[active == 1] == 7.0)
 
 
-def test_tiled_solver_matches_the_fused_solver():
-    """The block-parallel LM (GPU path) gives the fused per-thread LM's solution on the same frame (CPU tiles)."""
-    from wtrack.kernels import solve_lm, solve_lm_tiled
-
-    from wtrack.bench import _solve_problem
-
-    tr, model, data, _ = _solve_problem(16, "cpu")
+def test_tiled_solver_matches_the_thread_solver():
+    """The block-parallel LM (GPU path) gives the per-thread LM's solution on a real frame (CPU tiles)."""
+    tr, model, data = solve_problem(16, "cpu")
     start = wp.clone(data.dof)
-    solve_lm(model, data, tr.params)
-    fused = (data.dof.numpy().copy(), data.joint_pos.numpy().copy(), data.energy.numpy().copy())
+    solve(model, data, tr.params, make_scratch(model, 16, "cpu", "thread"))
+    fused = (data.kin.joint_pos.numpy().copy(), data.energy.numpy().copy())
     wp.copy(data.dof, start)
-    solve_lm_tiled(model, data, tr.params)
-    active = data.active.numpy() > 0
+    solve(model, data, tr.params, make_scratch(model, 16, "cpu", "tiled"))
+    active = data.inputs.active.numpy() > 0
     assert active.sum() >= 8
-    np.testing.assert_allclose(data.joint_pos.numpy()[active], fused[1][active], atol=2e-3)
-    np.testing.assert_allclose(data.energy.numpy()[active], fused[2][active], rtol=1e-3)
+    np.testing.assert_allclose(data.kin.joint_pos.numpy()[active], fused[0][active], atol=2e-3)
+    np.testing.assert_allclose(data.energy.numpy()[active], fused[1][active], rtol=1e-3)
     assert np.abs(data.dof.numpy()[active] - start.numpy()[active]).max() > 1e-3  # it did solve
+
+
+def test_solve_entry_chooses_and_checks_its_scratch():
+    """The solve entry picks the per-thread path on the CPU, refuses a scratch of the wrong size, and bounds λ."""
+    tr, model, data = solve_problem(4, "cpu")
+    assert choose_implementation(model, "cpu", tr.params) == "thread"
+    with pytest.raises(ValueError, match="scratch holds 8 slots, data 4"):
+        solve(model, data, tr.params, make_scratch(model, 8, "cpu", "thread"))
+    with pytest.raises(ValueError, match="implementation"):
+        make_scratch(model, 4, "cpu", "fused")
+    scratch = make_scratch(model, 4, "cpu", "thread")
+    solve(model, data, SolveParams(iterations=30, lm_lambda=1e4, w_limit=1.0, w_pose=1.0), scratch)
+    assert np.all(scratch.arrays.lam.numpy() <= 1e6)

@@ -37,7 +37,7 @@ def test_hand_tracks_within_ten_percent_of_hand_length():
     assert skel.joint_count == 21 and len(skel.layouts["hand21"]) == 21
     scene = make_object_scene(skel, "hand21", 90, noise_px=1.5, seed=2)
     errs, _, _, tr, _ = _track(skel, "hand21", scene, skel.size_default)
-    assert len(errs) == 90 and tr._next_id == 1
+    assert len(errs) == 90 and tr.ids_issued == 1
     assert errs.mean() <= 0.10 * skel.size_default
 
 
@@ -46,7 +46,7 @@ def test_documented_robot_arm_tracks():
     skel = load_skeleton(ROBOT)
     scene = make_object_scene(skel, "arm8", 90, noise_px=1.0, seed=4)
     errs, res, conf, tr, _ = _track(skel, "arm8", scene, 1.0)
-    assert tr._next_id == 1 and len(errs) == 90
+    assert tr.ids_issued == 1 and len(errs) == 90
     assert np.nanmean(res) < 3.0 and conf.mean() > 0.9
     assert errs.mean() <= 0.15 * skel.size_default
 
@@ -60,7 +60,7 @@ def test_lengths_perturbed_by_15_percent_still_converge(name, layout):
     gen.bone_fraction = skel.bone_fraction * (1 + rng.uniform(-0.15, 0.15, skel.joint_count))[:, None]
     scene = make_object_scene(skel, layout, 90, noise_px=1.5, generator=gen, seed=2)
     errs, res, conf, tr, _ = _track(skel, layout, scene, skel.size_default)
-    assert tr._next_id == 1 and np.all(np.isfinite(errs))
+    assert tr.ids_issued == 1 and np.all(np.isfinite(errs))
     assert np.nanmean(res) < 4.0 and conf.mean() > 0.85  # the 2D fit holds
     assert errs.mean() <= 0.30 * skel.size_default  # and the 3D motion stays plausible
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from wtrack import load_skeleton
+from wtrack.model import person_offsets
 from wtrack.skeleton import DOF_TYPES
-from wtrack.slots import person_offsets
 
 LAYOUTS = ("coco17", "body25", "halpe26")
 LAYOUT_SIZES = {"coco17": 17, "body25": 25, "halpe26": 26, "coco18": 18}

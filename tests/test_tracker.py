@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wtrack import Camera, Detections, Tracker, TrackerConfig, TrackStatus
+from wtrack import Camera, Detections, Tracker, TrackerConfig, TrackStatus, track_batch
 from wtrack.synth import EVAL_JOINTS, PersonSpec, default_camera, make_scene
 
 ROOT_REL_TOL_MM = 10.0
@@ -73,7 +73,7 @@ def test_three_people_crossing_keep_their_ids(noise_px):
             ids_of.setdefault(pid, set()).add(s.id)
     assert {pid: len(v) for pid, v in ids_of.items()} == {0: 1, 1: 1, 2: 1}
     assert len(set().union(*ids_of.values())) == 3
-    assert tr._next_id == 3  # no spurious track was ever created
+    assert tr.ids_issued == 3  # no spurious track was ever created
 
 
 def test_entering_person_gets_an_id_within_three_frames():
@@ -260,7 +260,7 @@ def test_batch_equals_sequential():
         ]
         scenes.append(make_scene(persons, 40 + 5 * k, layout="coco17", noise_px=1.5, seed=30 + k))
     cfg = TrackerConfig()
-    batch = Tracker.batch([s.frames for s in scenes], [s.camera for s in scenes], cfg, layout="coco17")
+    batch = track_batch([s.frames for s in scenes], [s.camera for s in scenes], cfg, layout="coco17")
     for scene, got in zip(scenes, batch, strict=True):
         tr = Tracker(scene.camera, cfg, layout="coco17")
         want = [tr.update(d) for d in scene.frames]

@@ -5,6 +5,7 @@ import warp as _wp
 # A library should not print Warp's banner and module-load lines; lower wp.config.log_level to see them.
 _wp.config.log_level = max(_wp.config.log_level, _wp.LOG_WARNING)
 
+from .batch import BatchTracker, track_batch  # noqa: E402
 from .camera import Camera  # noqa: E402
 from .config import Solver, TrackerConfig  # noqa: E402
 from .skeleton import Skeleton, load_skeleton  # noqa: E402
@@ -12,6 +13,7 @@ from .tracker import Tracker  # noqa: E402
 from .types import Detections, PersonState, TrackStatus  # noqa: E402
 
 __all__ = [
+    "BatchTracker",
     "Camera",
     "Detections",
     "PersonState",
@@ -21,5 +23,6 @@ __all__ = [
     "Tracker",
     "TrackerConfig",
     "load_skeleton",
+    "track_batch",
 ]
 __version__ = "0.1.0"

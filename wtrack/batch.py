@@ -8,17 +8,14 @@ is filled. Results equal tracking each sequence on its own: the kernels compute 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import fields
 
 import numpy as np
-import warp as wp
 
 from .camera import Camera
 from .config import TrackerConfig
-from .kernels import Data, forward_kinematics, project_keypoints
-from .kernels.solve_tiled import prepare_tiled, solve_lm_tiled
-from .slots import allocate
-from .tracker import Tracker, pick_solver
+from .kernels import make_data
+from .launch import Launcher
+from .tracker import Tracker
 from .types import Detections, PersonState
 
 
@@ -32,7 +29,7 @@ def slot_bound(frames: Sequence[Detections], max_age: int) -> int:
 
 
 class BatchTracker:
-    """Side-by-side trackers over one shared set of arrays.
+    """Side-by-side trackers over one shared set of arrays, driven through the trackers' phase protocol.
 
     Args:
         cameras: one camera per sequence (or one for all).
@@ -56,55 +53,29 @@ class BatchTracker:
         first = Tracker(cams[0], config, skeleton=skeleton, layout=layout, device=device)
         self.model, self.device, self.config = first.model, first.device, first.config
         self.capacity = capacity
-        self.data = allocate(self.model, sequences * capacity, device=self.device)
-        self.trackers: list[Tracker] = []
-        for i, cam in enumerate(cams):
-            view = Data(**{f.name: getattr(self.data, f.name)[i * capacity : (i + 1) * capacity] for f in fields(Data)})
-            self.trackers.append(
-                Tracker(cam, config, skeleton=first.skeleton, layout=layout, device=self.device, _data=view)
-            )
-        self._solve = pick_solver(self.config, self.model, self.device)
-        self._graphs: dict = {}
+        self.data = make_data(self.model, sequences * capacity, device=self.device)
+        self.trackers = [
+            Tracker(cam, config, skeleton=first.skeleton, layout=layout, device=self.device,
+                    shared_data=self.data.view(i * capacity, (i + 1) * capacity))
+            for i, cam in enumerate(cams)
+        ]  # fmt: skip
+        self.launcher = Launcher(self.model, self.data, first.params)
 
     def step(self, detections: Sequence[Detections | None]) -> list[list[PersonState] | None]:
         """One frame of every sequence (None for a sequence that has ended)."""
         if len(detections) != len(self.trackers):
             raise ValueError(f"{len(detections)} frames for {len(self.trackers)} sequences")
-        running = [d is not None for d in detections]
-        predict = False
-        for t, d, on in zip(self.trackers, detections, running, strict=True):
-            if on:
-                predict |= t._begin(d)
-            else:
-                t.data.active.zero_()
-        if predict:
-            self._run("predict", self._predict)
-        solve = False
-        for t, on in zip(self.trackers, running, strict=True):
-            if on:
-                solve |= t._middle()
-        if solve:
-            self._run("solve", self._solve_all)
-        return [t._end() if on else None for t, on in zip(self.trackers, running, strict=True)]
-
-    def _predict(self) -> None:
-        forward_kinematics(self.model, self.data, dof=self.data.dof_pred)
-        project_keypoints(self.model, self.data)
-
-    def _solve_all(self) -> None:
-        self._solve(self.model, self.data, self.trackers[0].params)
-
-    def _run(self, name: str, launches) -> None:
-        if not self.device.is_cuda:
-            launches()
-            return
-        if name not in self._graphs:
-            if self._solve is solve_lm_tiled:
-                prepare_tiled(self.model, self.data)  # no allocation may happen inside the capture
-            with wp.ScopedCapture(device=self.device) as cap:
-                launches()
-            self._graphs[name] = cap.graph
-        wp.capture_launch(self._graphs[name])
+        frames = []
+        for t, d in zip(self.trackers, detections, strict=True):
+            frames.append(t.begin(d) if d is not None else None)
+            if d is None:
+                t.data.inputs.active.zero_()
+        if any(f is not None and f.needs_prediction for f in frames):
+            self.launcher.predict()
+        solve = [t.plan(f) for t, f in zip(self.trackers, frames, strict=True) if f is not None]
+        if any(solve):
+            self.launcher.solve()
+        return [t.finish(f) if f is not None else None for t, f in zip(self.trackers, frames, strict=True)]
 
     @classmethod
     def run(
@@ -116,7 +87,7 @@ class BatchTracker:
         capacity: int | None = None,
         **kw,
     ) -> list[list[list[PersonState]]]:
-        """Track whole sequences side by side; returns per sequence its per-frame states."""
+        """Track whole sequences side by side; returns per sequence its per-frame states (the same as one by one)."""
         cfg = config or TrackerConfig()
         cap = capacity or max(slot_bound(seq, cfg.max_age) for seq in sequences)
         bt = cls(cameras, len(sequences), cfg, capacity=cap, **kw)
@@ -127,3 +98,11 @@ class BatchTracker:
                 if states is not None:
                     out[i].append(states)
         return out
+
+
+def track_batch(sequences, cameras, config: TrackerConfig | None = None, **kw) -> list[list[list[PersonState]]]:
+    """Track many keypoint sequences side by side in one set of arrays (see :class:`BatchTracker`).
+
+    Returns, per sequence, the list of per-frame states; the same as tracking each sequence on its own.
+    """
+    return BatchTracker.run(sequences, cameras, config, **kw)

@@ -13,6 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .kernels.projection import DEPTH_MIN
+
 DEFAULT_FOV_DEG = 60.0
 """Horizontal field of view assumed when no camera is given (typical of webcams and phone main cameras)."""
 
@@ -170,7 +172,7 @@ class Camera:
             flat = x.reshape(-1, 3)
             px, _ = cv2.projectPoints(flat, np.zeros(3), np.zeros(3), self.K, self.dist)
             return px.reshape(*x.shape[:-1], 2)
-        z = np.maximum(x[..., 2], 1e-6)
+        z = np.maximum(x[..., 2], DEPTH_MIN)  # the kernels' clamp: one projection everywhere
         return np.stack([self.fx * x[..., 0] / z + self.cx, self.fy * x[..., 1] / z + self.cy], axis=-1)
 
     def undistort(self, px: np.ndarray) -> np.ndarray:

@@ -10,12 +10,10 @@ import sys
 import time
 from pathlib import Path
 
+from .errors import UsageError
+
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
-
-
-class UsageError(ValueError):
-    """A problem with the command line or its inputs (exit code 2)."""
 
 
 def _warn(msg: str) -> None:

@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import Camera
-from .skeleton import DOF_SCALE, Skeleton
+from .kernels import DofKind
+from .skeleton import Skeleton
 from .types import PersonState
 
 
@@ -98,7 +99,7 @@ class Recording:
         personalised skeleton (constant bone lengths, as BVH and UsdSkel rigs expect). The root is unchanged.
         """
         _, dof, _ = track.arrays()
-        scale = self.skeleton.dof_kind == DOF_SCALE
+        scale = self.skeleton.dof_kind == DofKind.SCALE
         dof = dof.copy()
         dof[:, scale] = dof[-1, scale]  # the final segment lengths too
         return self.skeleton.forward_kinematics(dof, track.size, track.root_base)

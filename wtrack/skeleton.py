@@ -19,13 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .kernels.types import DofKind
+
 DOF_TYPES = {"free": 6, "ball": 3, "hinge": 1, "fixed": 0}
 """Degrees of freedom per joint type: free = 3 translations + 3 rotations, ball = 3 rotations, hinge = 1."""
 
-DOF_ROTATION = 0
-DOF_TRANSLATION = 1
-DOF_SCALE = 2
-"""A segment scale: the bones of a scale group are (1 + θ) times their table length (θ = 0 is the table)."""
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 _UNLIMITED = 1.0e4  # radians or metres: "no limit" without infinities in the kernels
 
@@ -39,7 +37,7 @@ class Skeleton:
         bone_fraction: rest offset from the parent joint in the body frame, in fractions of size,
             shape [joint_count, 3] (zero for the root).
         dof_joint: joint owning each degree of freedom, shape [dof_count], int32.
-        dof_kind: ``DOF_ROTATION`` or ``DOF_TRANSLATION``, shape [dof_count], int32.
+        dof_kind: a :class:`~wtrack.kernels.DofKind` (rotation, translation, segment scale), shape [dof_count], int32.
         dof_axis: unit axis in the joint's parent frame (rotations applied in order), shape [dof_count, 3].
         dof_lower, dof_upper: limits [rad] for rotations, ``±1e4`` when unlimited, shape [dof_count].
         joint_dof_start, joint_dof_count: the contiguous DOF range of each joint, shape [joint_count], int32.
@@ -113,7 +111,7 @@ class Skeleton:
     @property
     def joint_dof_total(self) -> int:
         """DOFs of the joints (translations and rotations), without the segment scales that follow them."""
-        return int(np.sum(self.dof_kind != DOF_SCALE))
+        return int(np.sum(self.dof_kind != DofKind.SCALE))
 
     def bone_offsets(self, size: float | np.ndarray) -> np.ndarray:
         """Rest bone offsets [m] for objects of the given size(s) [m].
@@ -325,20 +323,20 @@ def _parse(doc: dict, path: str) -> Skeleton:
         axes: list[tuple[int, np.ndarray, str]] = []  # (kind, axis, label)
         if dtype == "free":
             for a in "xyz":
-                axes.append((DOF_TRANSLATION, np.array(_AXES[a]), f"t{a}"))
+                axes.append((DofKind.TRANSLATION, np.array(_AXES[a]), f"t{a}"))
         if dtype in ("free", "ball"):
             order = j.get("axes", "xyz")
             if not isinstance(order, str) or sorted(order) != ["x", "y", "z"]:
                 raise _fail(path, where, f"'axes' must be a permutation of 'xyz', got {order!r}")
             for a in order:
-                axes.append((DOF_ROTATION, np.array(_AXES[a]), f"r{a}"))
+                axes.append((DofKind.ROTATION, np.array(_AXES[a]), f"r{a}"))
         elif dtype == "hinge":
             ax = _vec3(path, where, j.get("axis", [1, 0, 0]), "axis")
             if np.linalg.norm(ax) < 1e-9:
                 raise _fail(path, where, "hinge axis is zero")
-            axes.append((DOF_ROTATION, ax / np.linalg.norm(ax), "r"))
+            axes.append((DofKind.ROTATION, ax / np.linalg.norm(ax), "r"))
 
-        rot_count = sum(1 for k, _, _ in axes if k == DOF_ROTATION)
+        rot_count = sum(1 for k, _, _ in axes if k == DofKind.ROTATION)
         limits = j.get("limits_deg", [None] * rot_count)
         if not isinstance(limits, list) or len(limits) != rot_count:
             raise _fail(path, where, f"'limits_deg' needs {rot_count} entries ([min, max] or null), got {limits!r}")
@@ -346,7 +344,7 @@ def _parse(doc: dict, path: str) -> Skeleton:
         r = 0
         for kind, ax, label in axes:
             lo, hi = -_UNLIMITED, _UNLIMITED
-            if kind == DOF_ROTATION:
+            if kind == DofKind.ROTATION:
                 lim = limits[r]
                 r += 1
                 if lim is not None:
@@ -386,7 +384,7 @@ def _parse(doc: dict, path: str) -> Skeleton:
         if not g.get("joints"):
             raise _fail(path, where, "lists no joints")
         dof_joint.append(index[g["joints"][0]])
-        dof_kind.append(DOF_SCALE)
+        dof_kind.append(DofKind.SCALE)
         dof_axis.append(np.zeros(3))
         dof_lo.append(-float(rng))
         dof_hi.append(float(rng))

@@ -1,81 +1,88 @@
-"""The bridge between a Skeleton and the kernels: kernel Model construction and per-person slot arrays."""
+"""The tracker's host-side state of its person slots: one typed structure, grown as a whole.
+
+Slot s is row s of every array here and of the kernels' Data; a free slot has ``id == -1``.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, fields
+
 import numpy as np
-import warp as wp
 
-from .kernels import Data, Model, make_data, make_model
-from .skeleton import DOF_SCALE, DOF_TRANSLATION, Skeleton
+IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
 
-def build_model(
-    skeleton: Skeleton,
-    layout: str,
-    *,
-    smooth_translation_scale: float = 0.1,
-    smooth_scale_step: float = 0.01,
-    w_pose: float = 0.0,
-    scale_prior_sd: float = 0.08,
-    adapt_segments: bool = True,
-    device: wp.context.Devicelike = None,
-) -> Model:
-    """The kernel Model of ``skeleton`` observed through keypoint ``layout``.
+@dataclass
+class Slots:
+    """Per-slot track state, every array [capacity, ...].
 
-    Args:
-        smooth_translation_scale: metres of root motion that cost as much smoothness as one radian [m].
-        smooth_scale_step: change of a segment scale per frame that costs as much smoothness as one radian.
-        w_pose: weight of the pull of every joint angle (and the root's tilt) toward the rest pose.
-        scale_prior_sd: how far segment scales may stray from the anthropometric table (a Gaussian prior's sd).
-        adapt_segments: False fixes every segment scale at the table value.
-    The pose-prior weights are folded into ``dof_prior`` (run the solver with ``SolveParams.w_pose = 1``).
+    Attributes:
+        id: track id, -1 for a free slot, int64.
+        age: frames since the track was created, int64.
+        time_since_update: frames since the track was last matched (0 when matched this frame), int64.
+        size: the person's size (height) [m].
+        fixed_size: the size was given (by the caller or the config) and is not re-estimated, bool.
+        size_samples: per slot, the ground-plane size estimates [m] so far (their median is the size).
+        hist1, hist2: the pose [m, rad] at the last and the second-last update, [capacity, D].
+        hist_n: how many poses the history holds (0, 1 or 2+), int64.
+        base: body → camera rotation of the rest pose (x, y, z, w), [capacity, 4].
+        bone: personalised bone offsets [m], [capacity, J, 3].
+        kpoff: personalised keypoint offsets [m], [capacity, K, 3].
     """
-    sites = skeleton.layout_sites(layout)
-    smooth = smooth_weights(skeleton, smooth_translation_scale, smooth_scale_step)
-    scale = skeleton.dof_kind == DOF_SCALE
-    prior = w_pose * pose_prior_weights(skeleton) + np.where(scale, 1.0 / scale_prior_sd**2, 0.0)
-    lower = np.where(scale & (not adapt_segments), 0.0, skeleton.dof_lower)
-    upper = np.where(scale & (not adapt_segments), 0.0, skeleton.dof_upper)
-    return make_model(
-        skeleton.joint_parent,
-        skeleton.joint_dof_start,
-        skeleton.joint_dof_count,
-        skeleton.dof_kind,
-        skeleton.dof_axis,
-        lower,
-        upper,
-        smooth,
-        skeleton.site_joint[sites],
-        dof_prior=prior,
-        joint_scale_dof=skeleton.joint_scale_dof,
-        device=device,
-    )
 
+    id: np.ndarray
+    age: np.ndarray
+    time_since_update: np.ndarray
+    size: np.ndarray
+    fixed_size: np.ndarray
+    hist1: np.ndarray
+    hist2: np.ndarray
+    hist_n: np.ndarray
+    base: np.ndarray
+    bone: np.ndarray
+    kpoff: np.ndarray
+    size_samples: list[list[float]] = field(default_factory=list)
 
-def smooth_weights(skeleton: Skeleton, translation_scale: float = 0.1, scale_step: float = 0.01) -> np.ndarray:
-    """Per-DOF weights s_d of the smoothness term E_A [1/rad², 1/m², 1/scale²]."""
-    kind = skeleton.dof_kind
-    return np.where(
-        kind == DOF_TRANSLATION, 1.0 / translation_scale**2, np.where(kind == DOF_SCALE, 1.0 / scale_step**2, 1.0)
-    )
+    @classmethod
+    def empty(cls, capacity: int, dof_count: int, joint_count: int, keypoint_count: int) -> Slots:
+        """``capacity`` free slots."""
+        n = capacity
+        return cls(
+            id=np.full(n, -1, dtype=np.int64),
+            age=np.zeros(n, dtype=np.int64),
+            time_since_update=np.zeros(n, dtype=np.int64),
+            size=np.zeros(n),
+            fixed_size=np.zeros(n, dtype=bool),
+            hist1=np.zeros((n, dof_count)),
+            hist2=np.zeros((n, dof_count)),
+            hist_n=np.zeros(n, dtype=np.int64),
+            base=np.tile(IDENTITY_QUAT, (n, 1)),
+            bone=np.zeros((n, joint_count, 3)),
+            kpoff=np.zeros((n, keypoint_count, 3)),
+            size_samples=[[] for _ in range(n)],
+        )
 
+    @property
+    def capacity(self) -> int:
+        return len(self.id)
 
-def pose_prior_weights(skeleton: Skeleton) -> np.ndarray:
-    """Per-DOF weights of the pose prior E_P: every joint angle, and the root's tilt (rotations about axes other
-    than the body's up axis: objects stand upright), but neither the root's heading nor its position."""
-    w = ((skeleton.dof_joint > 0) & (skeleton.dof_kind == 0)).astype(np.float64)
-    up = np.array([0.0, 1.0, 0.0])
-    root_rot = (skeleton.dof_joint == 0) & (skeleton.dof_kind == 0)
-    w[root_rot & (np.abs(skeleton.dof_axis @ up) < 0.5)] = 1.0
-    return w
+    def live(self) -> np.ndarray:
+        """Indices of the slots holding a track."""
+        return np.nonzero(self.id >= 0)[0]
 
+    def free(self) -> np.ndarray:
+        """Indices of the free slots."""
+        return np.nonzero(self.id < 0)[0]
 
-def person_offsets(skeleton: Skeleton, layout: str, size: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Personalised bone offsets [m] ([..., J, 3]) and keypoint offsets [m] ([..., K, 3]) for object size(s) [m]."""
-    sites = skeleton.layout_sites(layout)
-    return skeleton.bone_offsets(size), skeleton.site_offsets(size)[..., sites, :]
-
-
-def allocate(model: Model, capacity: int, device: wp.context.Devicelike = None, requires_grad: bool = False) -> Data:
-    """Data for ``capacity`` person slots, all inactive."""
-    return make_data(model, capacity, device=device, requires_grad=requires_grad)
+    def grow(self, capacity: int) -> None:
+        """Enlarge to ``capacity`` slots, keeping every slot's state; the new ones are free."""
+        old = self.capacity
+        if capacity <= old:
+            return
+        new = Slots.empty(capacity, self.hist1.shape[1], self.bone.shape[1], self.kpoff.shape[1])
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                getattr(new, f.name)[:old] = value
+                setattr(self, f.name, getattr(new, f.name))
+        self.size_samples = self.size_samples + new.size_samples[old:]

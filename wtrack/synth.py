@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .camera import Camera, look_at
+from .kernels import DofKind
 from .skeleton import Skeleton, load_skeleton
 from .types import Detections
 
@@ -213,12 +214,11 @@ def random_motion(skel: Skeleton, frames: int, fps: float, rng: np.random.Genera
 
     Root DOFs and segment scales stay 0 (the caller places the root); ``amplitude`` caps each angle's swing [rad].
     """
-    from .skeleton import DOF_ROTATION
 
     D = skel.dof_count
     t = np.arange(frames)[:, None] / fps
     dof = np.zeros((frames, D))
-    joint_rot = (skel.dof_joint > 0) & (skel.dof_kind == DOF_ROTATION)
+    joint_rot = (skel.dof_joint > 0) & (skel.dof_kind == DofKind.ROTATION)
     for d in np.nonzero(joint_rot)[0]:
         if d in skip:
             continue
@@ -279,3 +279,41 @@ def make_object_scene(
         scene.truth_joints.append({0: jp})
         scene.fully_visible.append({0} if np.all(conf > 0) else set())
     return scene
+
+
+def crowd_scene(persons: int, frames: int, seed: int = 0, noise_px: float = 1.5) -> Scene:
+    """``persons`` people walking back and forth across a 6 m wide, 4-9 m deep floor, all in view (BODY_25)."""
+    rng = np.random.default_rng(seed)
+    specs = []
+    for i in range(persons):
+        y = 4.0 + 5.0 * (i + 0.5) / max(persons, 1)
+        x0 = rng.uniform(-1.5, 1.5)
+        specs.append(PersonSpec(rng.uniform(1.55, 1.95), (x0, y), (-x0, y + rng.uniform(-0.5, 0.5)), phase=i))
+    return make_scene(specs, frames, layout="body25", noise_px=noise_px, seed=seed)
+
+
+def solve_problem(slots: int, device: str | None = None, seed: int = 0):
+    """A tracker's real per-frame solve (8 tracked people, BODY_25), its inputs replicated into ``slots`` slots.
+
+    For tests and benchmarks of the solver alone. Returns (tracker, model, data): ``model`` and ``data`` live on
+    ``device``, ``data`` holds the last frame's inputs (uploaded by the tracker's phases, not yet solved) and the
+    warm start in ``data.dof``; every slot is active.
+    """
+    from .kernels import make_data
+    from .model import model_for_config
+    from .tracker import Tracker
+
+    scene = crowd_scene(8, 25, seed=seed)
+    tr = Tracker(scene.camera, None, layout="body25", device="cpu")
+    for det in scene.frames[:-1]:
+        tr.update(det)
+    frame = tr.begin(scene.frames[-1])
+    tr.launcher.predict()
+    tr.plan(frame)
+    src = {k: v.numpy() for k, v in tr.data.arrays().items()}
+    reps = np.resize(np.nonzero(src["inputs.active"] > 0)[0], slots)
+    model = model_for_config(tr.skeleton, tr.layout, tr.config, device)
+    data = make_data(model, slots, device=device)
+    for name, arr in data.arrays().items():
+        arr.assign(src[name][reps])
+    return tr, model, data

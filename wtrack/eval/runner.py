@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import TrackerConfig
+from ..errors import UsageError
 from ..skeleton import load_skeleton
 from ..synth import EVAL_JOINTS
 from ..tracker import Tracker
@@ -188,8 +189,6 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main(args) -> int:
-    from ..cli import UsageError
-
     shared = Path(args.shared).resolve()
     if not (shared / MOCAP).is_dir():
         raise UsageError(f"{shared / MOCAP}: motion capture not found (pass --shared PATH to the shared/ folder)")

@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..kernels import DofKind
 from ..record import Recording, Track
-from ..skeleton import DOF_SCALE, Skeleton
+from ..skeleton import Skeleton
 from .common import atomic_path
 
 FILM_WIDTH_MM = 36.0
@@ -101,7 +102,7 @@ def _rest_world(
     """Rest pose (with the track's final segment scales) standing at the world origin (body up = +Z, facing −Y),
     oriented joint frames."""
     base = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # body (left, up, forward) → world (x, z, −y)
-    scale = skel.dof_kind == DOF_SCALE
+    scale = skel.dof_kind == DofKind.SCALE
     dof = np.where(scale, final_dof, 0.0)
     floor = -min(skel.rest_joint_positions()[:, 1].min(), skel.rest_site_positions()[:, 1].min())
     pos, rot = skel.forward_kinematics(dof, size, np.array([0.0, 0.0, 0.0, 1.0]))

@@ -1,16 +1,18 @@
 """A straightforward vectorised NumPy (or PyTorch) implementation of the same per-frame solve, for the benchmark.
 
-The same energy as kernels/solve.py (Welsch fit term with IRLS weights, limits, smoothness, pose prior), the same
-projected Levenberg–Marquardt with step acceptance, vectorised over persons: FK over joints, the analytic Jacobian
-as one masked cross product, batched normal equations and batched solves. σ annealing is left out (the benchmark
-runs tracked frames, where σ is constant).
+The baseline of the speed figures, written independently of the kernels: the energy of kernels/energy.py (Welsch
+fit term with IRLS weights, limits, smoothness, pose prior), the same projected Levenberg–Marquardt with step
+acceptance, vectorised over persons: FK over joints, the analytic Jacobian as one masked cross product, batched
+normal equations and batched solves. σ annealing is left out (the benchmark runs tracked frames, where σ is
+constant).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from wtrack.kernels import DofKind
 
-from .skeleton import DOF_SCALE, DOF_TRANSLATION, Skeleton, axis_angle_to_matrix, quat_to_matrix
+from wtrack.skeleton import Skeleton, axis_angle_to_matrix, quat_to_matrix
 
 
 class ReferenceSolver:
@@ -31,7 +33,7 @@ class ReferenceSolver:
                 a = skel.joint_parent[a]
         dep = np.zeros((D, K), bool)
         for d in range(D):
-            if skel.dof_kind[d] == DOF_SCALE:
+            if skel.dof_kind[d] == DofKind.SCALE:
                 bones = np.nonzero(skel.joint_scale_dof == d)[0]
                 dep[d] = anc[self.kp_joint][:, bones].any(1)
             else:
@@ -80,7 +82,7 @@ class ReferenceSolver:
                 piv[d] = x
                 r = r @ self._rot(skel.dof_axis[d], dof[:, d])
             pos[j], rot[j] = x, r
-        for d in np.nonzero(self.kind == DOF_SCALE)[0]:
+        for d in np.nonzero(self.kind == DofKind.SCALE)[0]:
             axes[d] = xp.zeros_like(pos[0])
             piv[d] = xp.zeros_like(pos[0])
         P_ = xp.stack(pos, 1)
@@ -118,9 +120,9 @@ class ReferenceSolver:
         diff = kx[:, None] - piv[:, :, None]  # [P, D, K, 3]
         ax = axes[:, :, None].expand_as(diff) if xp is not np else np.broadcast_to(axes[:, :, None], diff.shape)
         dx = xp.cross(ax, diff, axis=-1) if xp is np else xp.linalg.cross(ax, diff, dim=-1)
-        trans = self._t((self.kind == DOF_TRANSLATION).astype(np.float32))[None, :, None, None]
+        trans = self._t((self.kind == DofKind.TRANSLATION).astype(np.float32))[None, :, None, None]
         dx = trans * ax + (1 - trans) * dx
-        for d in np.nonzero(self.kind == DOF_SCALE)[0]:
+        for d in np.nonzero(self.kind == DofKind.SCALE)[0]:
             bones = np.nonzero(self.skel.joint_scale_dof == d)[0]
             col = xp.zeros_like(kx)
             for j in bones:
@@ -165,7 +167,7 @@ class ReferenceSolver:
             xp.full((dof0.shape[0],), lam0, dtype=dof0.dtype, device=dof0.device)  # fmt: skip
         f_best, H, g = self.cost_and_system(best, pred, obs, w, sigma, smooth_w, cam, bone, kpoff, base, w_limit)
         eye = self._t(np.eye(D))
-        cap = self._t(np.where(self.kind == DOF_TRANSLATION, 0.5, np.where(self.kind == DOF_SCALE, 0.05, 0.6)))
+        cap = self._t(np.where(self.kind == DofKind.TRANSLATION, 0.5, np.where(self.kind == DofKind.SCALE, 0.05, 0.6)))
         for _ in range(iterations):
             A = H + (lam[:, None, None] * _diag_embed(xp, _diag(xp, H)) + 1e-4 * eye[None])
             step = -_solve(xp, A, g)

@@ -1,0 +1,1 @@
+"""wtrack's benchmarks (timings live here, never in tests); run ``python -m benchmarks --help`` from the checkout."""

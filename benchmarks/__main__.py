@@ -1,0 +1,71 @@
+"""wtrack's benchmarks (timings live here, never in tests). From the checkout's root:
+
+    python -m benchmarks kernels [--device cpu|cuda] [--persons 1,8,64,1024]
+    python -m benchmarks tracker [--device cpu|cuda] [--persons 1,4,8,16] [--frames 150]
+    python -m benchmarks export [--persons 8] [--frames 3000]
+    python -m benchmarks solve-kernels [--device cuda] [--slots 32,65536]
+    python -m benchmarks speed [--device cuda] [--slots 1024,65536]    (also: python -m benchmarks)
+
+Every figure printed names the device it ran on; the NumPy/PyTorch baseline runs in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import warp as wp
+
+from .export import bench_export
+from .kernels import bench_kernels
+from .solve import bench_batch_end_to_end, bench_batch_solve, bench_reference, bench_solve_kernels
+from .tracker import bench_tracker
+
+
+def bench_speed(device: str, slots: list[int]) -> None:
+    """Online ms/frame, batch throughput, batch end to end and the NumPy/PyTorch ratio, on one device."""
+    bench_tracker(device, [1, 8, 32], 120)
+    bench_batch_solve(device, slots)
+    bench_batch_end_to_end(device, 1024)
+    bench_reference(device, 1024)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="what")
+    sp = sub.add_parser("speed", help="online ms/frame, batch throughput and the NumPy/PyTorch ratio")
+    sp.add_argument("--device", default="cuda" if wp.is_cuda_available() else "cpu")
+    sp.add_argument("--slots", default="1024,65536")
+    k = sub.add_parser("kernels", help="FK + projection + Jacobian throughput")
+    k.add_argument("--device", default="cpu")
+    k.add_argument("--persons", default="1,8,64,1024")
+    k.add_argument("--layout", default="body25")
+    t = sub.add_parser("tracker", help="ms per Tracker.update() on synthetic scenes")
+    t.add_argument("--device", default="cpu")
+    t.add_argument("--persons", default="1,4,8,16")
+    t.add_argument("--frames", type=int, default=150)
+    pk = sub.add_parser("solve-kernels", help="ms per kernel of the tiled (GPU) solve")
+    pk.add_argument("--device", default="cuda" if wp.is_cuda_available() else "cpu")
+    pk.add_argument("--slots", default="32,65536")
+    e = sub.add_parser("export", help="seconds to export USD/BVH/JSON")
+    e.add_argument("--persons", default="8")
+    e.add_argument("--frames", type=int, default=3000)
+    args = parser.parse_args(argv)
+    if args.what is None:
+        args = parser.parse_args(["speed"] + (argv or []))
+    wp.init()
+    persons = [int(x) for x in str(getattr(args, "persons", "1")).split(",") if x]
+    if args.what == "kernels":
+        bench_kernels(args.device, persons, args.layout)
+    elif args.what == "tracker":
+        bench_tracker(args.device, persons, args.frames)
+    elif args.what == "solve-kernels":
+        bench_solve_kernels(args.device, [int(x) for x in args.slots.split(",")])
+    elif args.what == "speed":
+        bench_speed(args.device, [int(x) for x in args.slots.split(",")])
+    elif args.what == "export":
+        bench_export(persons[0], args.frames)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

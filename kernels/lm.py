@@ -1,0 +1,147 @@
+"""The iteration shared by every solver implementation: evaluate the pose, accept or reject the step, damp, finish.
+
+An iteration ``it`` (0 ≤ it ≤ iterations) applies the previous step from the best pose, evaluates the cost F of
+:mod:`.energy` at the σ the step was computed for, accepts the step when F fell (Levenberg–Marquardt; gradient
+ascent accepts every step) and adapts the damping λ within [LAMBDA_MIN, LAMBDA_MAX]. The implementations differ
+only in how they linearise and solve for the next step (one thread per person, or one tile block per person).
+
+σ is annealed from ``sigma_start`` to ``sigma`` over the first half of the iterations (graduated non-convexity):
+a wide Gaussian first pulls limbs that start far from their keypoints.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from .energy import fit_total, person_residuals, weight_total
+from .fk import fk_person
+from .projection import keypoint_world, project_point
+from .types import DOF_SCALE, DOF_TRANSLATION, Kinematics, ModelArrays, PersonInputs
+
+wp.set_module_options({"enable_backward": False})
+
+MAX_STEP_ROT = wp.constant(0.6)
+"""Largest change of a rotation DOF in one LM step [rad]."""
+MAX_STEP_TRANS = wp.constant(0.5)
+"""Largest change of a root translation in one LM step [m]."""
+MAX_STEP_SCALE = wp.constant(0.05)
+"""Largest change of a segment scale in one LM step."""
+DAMPING_ABS = wp.constant(1.0e-4)
+"""Absolute diagonal damping: keeps unobserved DOFs (no keypoint below them) still and the factorisation defined."""
+LAMBDA_MIN = wp.constant(1.0e-5)
+LAMBDA_MAX = wp.constant(1.0e6)
+"""Bounds of the relative damping λ: past 1e6 a step is nil anyway, and λ must not overflow over many rejections."""
+LAMBDA_DOWN = wp.constant(0.3)
+LAMBDA_UP = wp.constant(5.0)
+
+
+@wp.struct
+class LMScratch:
+    """Solver scratch, [P, ...] (T ≥ D is the padded system size: D per thread, the tile size with tiles).
+
+    best: best pose so far [P, D]. step: the last solved step [P, T]. grad: g = ½∇F [P, T]. hess: H [P, T, T]
+    (lower triangle per thread, full with tiles). chol: its Cholesky factor (per thread only, else [0, T, T]).
+    rows: a keypoint's compact Jacobian rows [P, C] vec2. kp_r2 / best_r2: squared reprojection errors [px²] at the
+    candidate and at the best pose [P, K]. lam: damping λ [P]. prior_best: the best pose's σ-independent cost [P].
+    accept: 1 where the last step was accepted (the system must be rebuilt) [P] int. sigma_lin: σ of the next
+    linearisation [px] [P]. With tiles: jw, rw: the IRLS-weighted Jacobian √ω·J [P, T, T] and residuals √ω·r
+    [P, T]; prior_h, prior_g: diagonal and gradient of the DOF terms [P, T]; eye: the identity [T, T].
+    """
+
+    best: wp.array2d(dtype=float)
+    step: wp.array2d(dtype=float)
+    grad: wp.array2d(dtype=float)
+    hess: wp.array3d(dtype=float)
+    chol: wp.array3d(dtype=float)
+    rows: wp.array2d(dtype=wp.vec2)
+    kp_r2: wp.array2d(dtype=float)
+    best_r2: wp.array2d(dtype=float)
+    lam: wp.array(dtype=float)
+    prior_best: wp.array(dtype=float)
+    accept: wp.array(dtype=int)
+    sigma_lin: wp.array(dtype=float)
+    jw: wp.array3d(dtype=float)
+    rw: wp.array2d(dtype=float)
+    prior_h: wp.array2d(dtype=float)
+    prior_g: wp.array2d(dtype=float)
+    eye: wp.array2d(dtype=float)
+
+
+@wp.func
+def annealed_sigma(it: int, iterations: int, sigma_start: float, sigma_end: float) -> float:
+    """σ [px] at iteration ``it``: geometric from ``sigma_start`` to ``sigma_end`` over the first half."""
+    half = wp.max(iterations / 2, 1)
+    a = wp.min(float(it) / float(half), 1.0)
+    return sigma_start * wp.pow(sigma_end / sigma_start, a)
+
+
+@wp.func
+def applied_step(d: int, use_lm: int, best: float, step: float, model: ModelArrays) -> float:
+    """DOF d after a step from the best pose.
+
+    LM: the step capped per DOF kind, then projected into the joint limits (redundant DOFs, such as clavicle
+    twist and shoulder flexion, otherwise take huge opposite steps along the near-null space). Gradient ascent:
+    only segment scales are kept inside their bounds.
+    """
+    kind = model.dof_kind[d]
+    if use_lm == 0:
+        theta = best + step
+        if kind == DOF_SCALE:
+            theta = wp.clamp(theta, model.dof_lower[d], model.dof_upper[d])
+        return theta
+    cap = MAX_STEP_ROT
+    if kind == DOF_TRANSLATION:
+        cap = MAX_STEP_TRANS
+    elif kind == DOF_SCALE:
+        cap = MAX_STEP_SCALE
+    return wp.clamp(best + wp.clamp(step, -cap, cap), model.dof_lower[d], model.dof_upper[d])
+
+
+@wp.func
+def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float, w_limit: float, w_pose: float,
+                model: ModelArrays, inputs_in: PersonInputs, dof_out: wp.array2d(dtype=float), kin_out: Kinematics,
+                sc: LMScratch) -> int:  # fmt: skip
+    """Iteration ``it`` of person p: apply the last step, evaluate F, accept or reject, adapt λ. Returns accept."""
+    D = dof_out.shape[1]
+    if it > 0:
+        for d in range(D):
+            dof_out[p, d] = applied_step(d, use_lm, sc.best[p, d], sc.step[p, d], model)
+    else:
+        sc.lam[p] = lm_lambda
+    fk_person(p, model, inputs_in, dof_out, kin_out)
+    prior = person_residuals(p, model, inputs_in, dof_out, kin_out, w_limit, w_pose, sc.kp_r2)
+    # A step is judged at the σ it was computed for; the best pose's residuals are kept, so its cost at that σ is
+    # exact even while σ anneals.
+    s0, s1 = inputs_in.sigma_start[p], inputs_in.sigma[p]
+    s_step = annealed_sigma(wp.max(it - 1, 0), iterations, s0, s1)
+    f = fit_total(p, s_step, inputs_in.obs_w, sc.kp_r2) + prior
+    accept = it == 0 or use_lm == 0
+    if not accept:
+        accept = f < fit_total(p, s_step, inputs_in.obs_w, sc.best_r2) + sc.prior_best[p]
+    if accept:
+        sc.prior_best[p] = prior
+        for d in range(D):
+            sc.best[p, d] = dof_out[p, d]
+        for k in range(sc.kp_r2.shape[1]):
+            sc.best_r2[p, k] = sc.kp_r2[p, k]
+        if it > 0:
+            sc.lam[p] = wp.max(sc.lam[p] * LAMBDA_DOWN, LAMBDA_MIN)
+    else:
+        sc.lam[p] = wp.min(sc.lam[p] * LAMBDA_UP, LAMBDA_MAX)
+    sc.accept[p] = int(accept)
+    sc.sigma_lin[p] = annealed_sigma(it, iterations, s0, s1)
+    return int(accept)
+
+
+@wp.func
+def lm_finish(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_out: wp.array2d(dtype=float),
+              kin_out: Kinematics, sc: LMScratch, kp_px_out: wp.array2d(dtype=wp.vec2),
+              energy_out: wp.array(dtype=float)):  # fmt: skip
+    """Leave the best pose with its FK, reprojection [px] and E = Σw − F at the final σ."""
+    for d in range(dof_out.shape[1]):
+        dof_out[p, d] = sc.best[p, d]
+    fk_person(p, model, inputs_in, dof_out, kin_out)
+    f_best = fit_total(p, inputs_in.sigma[p], inputs_in.obs_w, sc.best_r2) + sc.prior_best[p]
+    for k in range(model.kp_joint.shape[0]):
+        kp_px_out[p, k] = project_point(keypoint_world(p, k, model, inputs_in, kin_out), inputs_in.camera[p])
+    energy_out[p] = weight_total(p, inputs_in.obs_w) - f_best
