@@ -16,7 +16,7 @@ import warp as wp
 from .energy import fit_total, person_residuals, weight_total
 from .fk import fk_person
 from .projection import keypoint_world, project_point
-from .types import DOF_SCALE, DOF_TRANSLATION, Kinematics, ModelArrays, PersonInputs
+from .types import DOF_SCALE, DOF_TRANSLATION, Kinematics, LMScratch, ModelArrays, PersonInputs
 
 wp.set_module_options({"enable_backward": False})
 
@@ -33,38 +33,6 @@ LAMBDA_MAX = wp.constant(1.0e6)
 """Bounds of the relative damping λ: past 1e6 a step is nil anyway, and λ must not overflow over many rejections."""
 LAMBDA_DOWN = wp.constant(0.3)
 LAMBDA_UP = wp.constant(5.0)
-
-
-@wp.struct
-class LMScratch:
-    """Solver scratch, [P, ...] (T ≥ D is the padded system size: D per thread, the tile size with tiles).
-
-    best: best pose so far [P, D]. step: the last solved step [P, T]. grad: g = ½∇F [P, T]. hess: H [P, T, T]
-    (lower triangle per thread, full with tiles). chol: its Cholesky factor (per thread only, else [0, T, T]).
-    rows: a keypoint's compact Jacobian rows [P, C] vec2. kp_r2 / best_r2: squared reprojection errors [px²] at the
-    candidate and at the best pose [P, K]. lam: damping λ [P]. prior_best: the best pose's σ-independent cost [P].
-    accept: 1 where the last step was accepted (the system must be rebuilt) [P] int. sigma_lin: σ of the next
-    linearisation [px] [P]. With tiles: jw, rw: the IRLS-weighted Jacobian √ω·J [P, T, T] and residuals √ω·r
-    [P, T]; prior_h, prior_g: diagonal and gradient of the DOF terms [P, T]; eye: the identity [T, T].
-    """
-
-    best: wp.array2d(dtype=float)
-    step: wp.array2d(dtype=float)
-    grad: wp.array2d(dtype=float)
-    hess: wp.array3d(dtype=float)
-    chol: wp.array3d(dtype=float)
-    rows: wp.array2d(dtype=wp.vec2)
-    kp_r2: wp.array2d(dtype=float)
-    best_r2: wp.array2d(dtype=float)
-    lam: wp.array(dtype=float)
-    prior_best: wp.array(dtype=float)
-    accept: wp.array(dtype=int)
-    sigma_lin: wp.array(dtype=float)
-    jw: wp.array3d(dtype=float)
-    rw: wp.array2d(dtype=float)
-    prior_h: wp.array2d(dtype=float)
-    prior_g: wp.array2d(dtype=float)
-    eye: wp.array2d(dtype=float)
 
 
 @wp.func

@@ -20,9 +20,9 @@ import warp as wp
 
 from .energy import normal_equations
 from .fk import fk_person, forward_kinematics
-from .lm import DAMPING_ABS, LMScratch, lm_evaluate, lm_finish
+from .lm import DAMPING_ABS, lm_evaluate, lm_finish
 from .solve_tiled import BLOCK, TILE, evaluate_kernel, normal_solve_kernel, weighted_rows_kernel
-from .types import Data, Kinematics, Model, ModelArrays, PersonInputs, SolveParams
+from .types import Data, Kinematics, LMScratch, Model, ModelArrays, PersonInputs, SolveParams
 
 wp.set_module_options({"enable_backward": False})
 

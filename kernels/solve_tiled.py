@@ -19,9 +19,9 @@ import warp as wp
 
 from .energy import keypoint_linearisation, person_dof_terms
 from .jacobian import keypoint_rows
-from .lm import DAMPING_ABS, LMScratch, lm_evaluate, lm_finish
+from .lm import DAMPING_ABS, lm_evaluate, lm_finish
 from .projection import keypoint_world, project_jacobian_u, project_jacobian_v
-from .types import Kinematics, ModelArrays, PersonInputs
+from .types import Kinematics, LMScratch, ModelArrays, PersonInputs
 
 wp.set_module_options({"enable_backward": False})
 

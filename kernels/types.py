@@ -103,6 +103,38 @@ class Kinematics:
     dof_pivot: wp.array2d(dtype=wp.vec3)
 
 
+@wp.struct
+class LMScratch:
+    """Solver scratch, [P, ...] (T ≥ D is the padded system size: D per thread, the tile size with tiles).
+
+    best: best pose so far [P, D]. step: the last solved step [P, T]. grad: g = ½∇F [P, T]. hess: H [P, T, T]
+    (lower triangle per thread, full with tiles). chol: its Cholesky factor (per thread only, else [0, T, T]).
+    rows: a keypoint's compact Jacobian rows [P, C] vec2. kp_r2 / best_r2: squared reprojection errors [px²] at the
+    candidate and at the best pose [P, K]. lam: damping λ [P]. prior_best: the best pose's σ-independent cost [P].
+    accept: 1 where the last step was accepted (the system must be rebuilt) [P] int. sigma_lin: σ of the next
+    linearisation [px] [P]. With tiles: jw, rw: the IRLS-weighted Jacobian √ω·J [P, T, T] and residuals √ω·r
+    [P, T]; prior_h, prior_g: diagonal and gradient of the DOF terms [P, T]; eye: the identity [T, T].
+    """
+
+    best: wp.array2d(dtype=float)
+    step: wp.array2d(dtype=float)
+    grad: wp.array2d(dtype=float)
+    hess: wp.array3d(dtype=float)
+    chol: wp.array3d(dtype=float)
+    rows: wp.array2d(dtype=wp.vec2)
+    kp_r2: wp.array2d(dtype=float)
+    best_r2: wp.array2d(dtype=float)
+    lam: wp.array(dtype=float)
+    prior_best: wp.array(dtype=float)
+    accept: wp.array(dtype=int)
+    sigma_lin: wp.array(dtype=float)
+    jw: wp.array3d(dtype=float)
+    rw: wp.array2d(dtype=float)
+    prior_h: wp.array2d(dtype=float)
+    prior_g: wp.array2d(dtype=float)
+    eye: wp.array2d(dtype=float)
+
+
 def struct_arrays(s) -> dict[str, wp.array]:
     """The arrays of a Warp struct instance by field name."""
     return {name: getattr(s, name) for name in s._cls.vars}

@@ -169,79 +169,22 @@ def test_usd_samples_only_where_tracked(tracked, tmp_path):
     assert str(anim.GetAttribute("scales").GetTypeName()) == "half3[]"
 
 
-def _parse_bvh(text):
-    """A small BVH reader: joint offsets, channels and per-frame world positions (test's own)."""
-    from scipy.spatial.transform import Rotation
-
-    tokens = text.split()
-    i = 0
-    joints, parents, offsets, channels, stack = [], [], [], [], []
-    while tokens[i] != "MOTION":
-        t = tokens[i]
-        if t in ("ROOT", "JOINT"):
-            joints.append(tokens[i + 1])
-            parents.append(stack[-1] if stack else -1)
-            i += 2
-        elif t == "End":
-            joints.append(None)
-            parents.append(stack[-1])
-            i += 2
-        elif t == "{":
-            stack.append(len(joints) - 1)
-            i += 1
-        elif t == "}":
-            stack.pop()
-            i += 1
-        elif t == "OFFSET":
-            offsets.append([float(x) for x in tokens[i + 1 : i + 4]])
-            channels.append([])
-            i += 4
-        elif t == "CHANNELS":
-            n = int(tokens[i + 1])
-            channels[-1] = tokens[i + 2 : i + 2 + n]
-            i += 2 + n
-        else:
-            i += 1
-    frames = int(tokens[i + 2])
-    frame_time = float(tokens[i + 5])
-    vals = np.array(tokens[i + 6 :], dtype=float).reshape(frames, -1)
-    pos = np.zeros((frames, len(joints), 3))
-    for f in range(frames):
-        c = 0
-        rots = [None] * len(joints)
-        for j in range(len(joints)):
-            ch = channels[j]
-            v = vals[f, c : c + len(ch)]
-            c += len(ch)
-            t = np.array(offsets[j])
-            order = "".join(n[0] for n in ch if n.endswith("rotation"))
-            ang = [v[k] for k, n in enumerate(ch) if n.endswith("rotation")]
-            r = Rotation.from_euler(order, ang, degrees=True).as_matrix() if order else np.eye(3)
-            for k, n in enumerate(ch):
-                if n.endswith("position"):
-                    t["XYZ".index(n[0])] = v[k]
-            if parents[j] < 0:
-                pos[f, j], rots[j] = t, r
-            else:
-                pr = rots[parents[j]]
-                pos[f, j] = pos[f, parents[j]] + pr @ t
-                rots[j] = pr @ r
-    return joints, pos, frame_time
-
-
 def test_bvh_reproduces_joint_positions(tracked, tmp_path):
-    """The BVH read back by a small parser reproduces the tracked joints (≤ 1 mm) and the frame time."""
+    """The BVH read back by the evaluation's BVH reader reproduces the tracked joints (≤ 1 mm) and the frame time."""
+    from wtrack.eval.bvh import read_bvh
+
     rec, _ = tracked
     paths = to_bvh(rec, tmp_path / "bvh")
     assert len(paths) == 2
     skel = rec.skeleton
     for path in paths:
         track = rec.tracks[int(path.stem.split("_")[1])]
-        names, pos, frame_time = _parse_bvh(path.read_text())
-        assert frame_time == pytest.approx(1 / FPS)
+        bvh = read_bvh(path)
+        pos = bvh.global_transforms()[0]
+        assert bvh.frame_time == pytest.approx(1 / FPS)
         world = _world_joints(rec, track)
         bvh_world = pos / 100.0 @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # BVH (Y up, cm) → world
-        # End Sites carry no name: they are the leaf joints, in depth-first order of the hierarchy.
+        # End Sites (no channels) are the leaf joints, in depth-first order of the hierarchy.
         kids = {
             j: [c for c in range(1, skel.joint_count) if skel.joint_parent[c] == j] for j in range(skel.joint_count)
         }
@@ -251,7 +194,7 @@ def test_bvh_reproduces_joint_positions(tracked, tmp_path):
             dfs.append(j)
             stack.extend(reversed(kids[j]))
         leaves = iter([j for j in dfs if not kids[j]])
-        mapping = [skel.joint_index(n) if n is not None else next(leaves) for n in names]
+        mapping = [skel.joint_index(n) if ch else next(leaves) for n, ch in zip(bvh.names, bvh.channels, strict=True)]
         assert sorted(mapping) == list(range(skel.joint_count))
         for k, j in enumerate(mapping):
             np.testing.assert_allclose(bvh_world[:, k], world[:, j], atol=POS_TOL_M)

@@ -197,15 +197,26 @@ def make_scene(
             confs.append(conf)
             ids.append(pid)
         order = rng.permutation(len(ids)) if shuffle else np.arange(len(ids))
-        if ids:
-            det = Detections(np.stack(kps)[order], np.stack(confs)[order], layout, index=f)
-        else:
-            det = Detections.empty(K, layout, index=f)
-        scene.frames.append(det)
-        scene.truth_ids.append([ids[i] for i in order])
-        scene.truth_joints.append(truth)
-        scene.fully_visible.append(full)
+        append_frame(scene, f, K, kps, confs, ids, order, truth, full)
     return scene
+
+
+def append_frame(scene, index: int, keypoint_count: int, kps: list, confs: list, ids: list[int], order: np.ndarray,
+                 truth: dict, full: set) -> None:  # fmt: skip
+    """Append one frame's candidates (in ``order``) and its truth to a Scene (or an evaluation's MocapScene).
+
+    Args:
+        kps, confs: per candidate, keypoints [K, 2] [px] and confidences [K]; ids: its person id (-1: false).
+        truth: {person id: camera-frame joints [J, 3] [m]}; full: ids whose keypoints are all in the image.
+    """
+    if ids:
+        det = Detections(np.stack(kps)[order], np.stack(confs)[order], scene.layout, index=index)
+    else:
+        det = Detections.empty(keypoint_count, scene.layout, index=index)
+    scene.frames.append(det)
+    scene.truth_ids.append([ids[i] for i in order])
+    scene.truth_joints.append(truth)
+    scene.fully_visible.append(full)
 
 
 def random_motion(skel: Skeleton, frames: int, fps: float, rng: np.random.Generator, amplitude: float = 0.5,

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..camera import Camera, look_at
 from ..skeleton import Skeleton, load_skeleton
+from ..synth import append_frame
 from ..types import Detections
 from .mocap import MocapClip
 
@@ -198,13 +199,5 @@ def render(
             kps.append(ghost)
             confs.append(np.where(camera.in_image(ghost), gconf, 0.0))
             ids.append(-1)
-        order = rng.permutation(len(ids))
-        if ids:
-            det = Detections(np.stack(kps)[order], np.stack(confs)[order], layout, index=f)
-        else:
-            det = Detections.empty(K, layout, index=f)
-        scene.frames.append(det)
-        scene.truth_ids.append([ids[i] for i in order])
-        scene.truth_joints.append(truth)
-        scene.fully_visible.append(full)
+        append_frame(scene, f, K, kps, confs, ids, rng.permutation(len(ids)), truth, full)
     return scene
