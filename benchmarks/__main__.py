@@ -15,7 +15,6 @@ import argparse
 
 import warp as wp
 
-from .export import bench_export
 from .kernels import bench_kernels
 from .solve import bench_batch_end_to_end, bench_batch_solve, bench_reference, bench_solve_kernels
 from .tracker import bench_tracker
@@ -63,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "speed":
         bench_speed(args.device, [int(x) for x in args.slots.split(",")])
     elif args.what == "export":
+        from .export import bench_export  # needs usd-core, which a bare GPU machine may lack
+
         bench_export(persons[0], args.frames)
     return 0
 
