@@ -111,13 +111,13 @@ def weight_total(p: int, obs_w: wp.array2d(dtype=float)) -> float:
 
 
 @wp.func
-def keypoint_linearisation(p: int, k: int, sigma_p: float, model: ModelArrays, inputs_in: PersonInputs,
-                           kin_in: Kinematics) -> wp.vec3:  # fmt: skip
-    """(r_u, r_v, ω) of keypoint k at σ: its residual [px] and IRLS weight [1/px²] (ω = 0 for a missing keypoint)."""
+def keypoint_linearisation(p: int, k: int, x: wp.vec3, sigma_p: float, inputs_in: PersonInputs) -> wp.vec3:
+    """(r_u, r_v, ω) of keypoint k at camera-frame position x [m] and σ [px]: its residual [px] and IRLS weight
+    [1/px²] (ω = 0 for a missing keypoint)."""
     w = inputs_in.obs_w[p, k]
     if w <= 0.0:
         return wp.vec3(0.0)
-    r = keypoint_residual(p, k, model, inputs_in, kin_in)
+    r = project_point(x, inputs_in.camera[p]) - inputs_in.obs_px[p, k]
     return wp.vec3(r[0], r[1], fit_weight(w, wp.dot(r, r), sigma_p * sigma_p))
 
 
@@ -139,18 +139,19 @@ def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: Pers
     cam = inputs_in.camera[p]
     for k in range(model.kp_joint.shape[0]):
         if inputs_in.obs_w[p, k] > 0.0:
-            lin = keypoint_linearisation(p, k, sigma_p, model, inputs_in, kin_in)
+            x = keypoint_world(p, k, model, inputs_in, kin_in)
+            lin = keypoint_linearisation(p, k, x, sigma_p, inputs_in)
             omega = lin[2]
             r = wp.vec2(lin[0], lin[1])
-            x = keypoint_world(p, k, model, inputs_in, kin_in)
             ju = project_jacobian_u(x, cam)
             jv = project_jacobian_v(x, cam)
             n = int(0)  # noqa: UP018 (a dynamic Warp variable)
             for i in range(model.kp_chain_dof.shape[1]):
-                if model.kp_chain_dof[k, i] >= 0:
-                    dx = chain_derivative(p, k, i, x, model, dof_in, kin_in)
-                    rows[p, i] = wp.vec2(wp.dot(ju, dx), wp.dot(jv, dx))
-                    n = i + 1
+                if model.kp_chain_dof[k, i] < 0:
+                    break
+                dx = chain_derivative(p, k, i, x, model, dof_in, kin_in)
+                rows[p, i] = wp.vec2(wp.dot(ju, dx), wp.dot(jv, dx))
+                n = i + 1
             for a in range(n):
                 da = model.kp_chain_dof[k, a]
                 ra = rows[p, a]

@@ -55,12 +55,12 @@ def weighted_rows_kernel(w_limit: float, w_pose: float, model: ModelArrays, inpu
         sc.prior_h[p, d] = terms[2]
         sc.prior_g[p, d] = terms[1]
         return
-    lin = keypoint_linearisation(p, t, sc.sigma_lin[p], model, inputs_in, kin_in)
+    x = keypoint_world(p, t, model, inputs_in, kin_in)
+    lin = keypoint_linearisation(p, t, x, sc.sigma_lin[p], inputs_in)
     sq = wp.sqrt(lin[2])
     sc.rw[p, 2 * t] = sq * lin[0]
     sc.rw[p, 2 * t + 1] = sq * lin[1]
     # A missing keypoint (ω = 0) writes zero rows.
-    x = keypoint_world(p, t, model, inputs_in, kin_in)
     cam = inputs_in.camera[p]
     keypoint_rows(p, t, x, project_jacobian_u(x, cam) * sq, project_jacobian_v(x, cam) * sq, model, dof_in, kin_in,
                   sc.jw)  # fmt: skip
