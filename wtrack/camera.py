@@ -28,6 +28,9 @@ class Camera:
         width, height: image size [px], or None when unknown.
         dist: OpenCV distortion (k1, k2, p1, p2[, k3[, ...]]), or None.
         R: world→camera rotation, shape [3, 3], or None; t: world→camera translation [m], shape [3], or None.
+        sources: where each field came from when not all were given ({"fx": "estimated", "R": "estimated", ...});
+            None for a camera given in full. estimate: the self-calibration's report (heights, angles, their
+            uncertainty), or None.
     """
 
     fx: float
@@ -39,6 +42,8 @@ class Camera:
     dist: np.ndarray | None = None
     R: np.ndarray | None = None
     t: np.ndarray | None = None
+    sources: dict | None = None
+    estimate: dict | None = None
 
     def __post_init__(self) -> None:
         for name in ("fx", "fy", "cx", "cy"):
@@ -123,6 +128,11 @@ class Camera:
         if self.R is not None:
             d["R"] = self.R.tolist()
             d["t"] = self.t.tolist()
+        if self.sources:
+            d["estimated"] = any(v == "estimated" for v in self.sources.values())
+            d["sources"] = dict(self.sources)
+        if self.estimate:
+            d["estimate"] = dict(self.estimate)
         return d
 
     # ---- geometry --------------------------------------------------------------------------------------------

@@ -65,9 +65,45 @@ def _camera(args, size: tuple[int, int]):
     if not args.fov:
         _warn(
             f"no camera given: assuming a {fov:.0f}° horizontal field of view (fx = fy = {cam.fx:.0f} px for "
-            f"{size[0]}x{size[1]}); pass --camera camera.json or --fov DEG for metric depth"
+            f"{size[0]}x{size[1]}) unless the people seen tell it; pass --camera camera.json or --fov DEG"
         )
     return cam
+
+
+def _self_calibration(args, camera, cfg, layout: str, keypoints):
+    """Decide what is estimated from the people seen: the floor when the camera has no extrinsics, the focal length
+    too when only the image size is known. Keypoint input is calibrated offline, from all its frames, before
+    tracking; a video or webcam online, by the tracker. Returns the camera and the config to track with."""
+    from .calibration import calibrate
+    from .roles import LayoutRoles
+    from .skeleton import load_skeleton
+
+    focal_unknown = not args.camera and not args.fov
+    if camera.sources is None and not args.camera:
+        how = "default field of view" if focal_unknown else "--fov"
+        camera.sources = {"fx": how, "fy": how, "cx": "image centre", "cy": "image centre"}
+    skeleton = load_skeleton(args.skeleton)
+    roles = LayoutRoles.build(skeleton, layout)
+    on = not camera.has_extrinsics and not args.no_calibration and len(roles.upright) >= 2
+    cfg = cfg.replace(self_calibrate=on, estimate_focal=on and focal_unknown)
+    if not on or keypoints is None:
+        return camera, cfg
+    est = calibrate(keypoints, camera, roles, skeleton.size_default, estimate_focal=cfg.estimate_focal,
+                    keypoint_threshold=cfg.keypoint_threshold)  # fmt: skip
+    if est is None:
+        _warn("too few upright people to estimate the floor: world output is the camera frame")
+        return camera, cfg.replace(self_calibrate=False)
+    print(f"wtrack: floor estimated from the whole input: {est.summary()}", file=sys.stderr)
+    return est.camera(camera), cfg.replace(self_calibrate=False)
+
+
+def _save_camera(camera, path: Path) -> None:
+    import json
+
+    from .export.common import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(camera.to_dict(), indent=1))
 
 
 def _device(name: str) -> str:
@@ -101,7 +137,7 @@ def cmd_track(args) -> int:
         outputs.json = Path("wtrack_result.json")
         _warn(f"no output given: writing {outputs.json} (see --out, --usd, --bvh, --preview)")
     outputs.check()
-    for p in (outputs.json, outputs.usd, outputs.preview):
+    for p in (outputs.json, outputs.usd, outputs.preview, Path(args.save_camera) if args.save_camera else None):
         if p is not None:
             check_writable(p)
     if args.fps is not None and not args.fps > 0:
@@ -160,6 +196,7 @@ def cmd_track(args) -> int:
         frames = frames_from_source()
         images = True
     camera = _camera(args, size)
+    camera, cfg = _self_calibration(args, camera, cfg, layout, seq if args.keypoints else None)
     tracker = Tracker(camera, cfg, skeleton=args.skeleton, layout=layout, device=device)
     if images is None and outputs.preview is not None:
         outputs.preview_size = size
@@ -170,6 +207,13 @@ def cmd_track(args) -> int:
             source.close()
     for line in summary.lines():
         print(line)
+    if tracker.floor is not None:
+        print(f"floor estimated online: {tracker.floor.summary()}")
+    elif cfg.self_calibrate:
+        _warn("too few upright people were seen to estimate the floor: world output is the camera frame")
+    if args.save_camera:
+        _save_camera(tracker.camera, Path(args.save_camera))
+        print(f"wrote camera {args.save_camera}")
     if summary.interrupted:
         print(f"stopped by the user after {summary.frames} frames; outputs hold those frames", file=sys.stderr)
         webcam = args.input is not None and str(args.input).isdigit()
@@ -282,6 +326,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     t.add_argument("--layout", metavar="NAME", help="keypoint layout of the input (read from the input)")
     t.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
+    t.add_argument(
+        "--no-calibration",
+        action="store_true",
+        help="do not estimate the floor (and focal length) from the people seen",
+    )
+    t.add_argument(
+        "--save-camera",
+        metavar="CAM.json",
+        help="write the camera used, with what was estimated, as a camera.json for later runs",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_track)
 

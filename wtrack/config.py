@@ -77,6 +77,13 @@ class TrackerConfig:
     """Gradient-ascent step, a fraction of the Jacobi-preconditioned Newton step."""
     capacity: int = 16
     """Initial number of person slots; doubles when full."""
+    self_calibrate: bool = True
+    """With a camera without extrinsics: estimate the floor (camera height, pitch, roll) from the people seen, online
+    from the first upright people on, and use it for sizing and world output (:mod:`wtrack.calibration`)."""
+    estimate_focal: bool = False
+    """With self-calibration: estimate the focal length too (when it was not given, only the image size)."""
+    calibration_interval: int = 15
+    """Frames between two self-calibration updates (the estimate is refined as evidence accumulates)."""
 
     def __post_init__(self) -> None:
         self.solver = Solver(self.solver)
@@ -92,6 +99,7 @@ class TrackerConfig:
             "gate": self.gate > 0,
             "size_frames": self.size_frames >= 1,
             "capacity": self.capacity >= 1,
+            "calibration_interval": self.calibration_interval >= 1,
             "lost_velocity_decay": 0 <= self.lost_velocity_decay <= 1,
             "velocity_damping": 0 <= self.velocity_damping <= 1,
             "w_pose": self.w_pose is None or self.w_pose >= 0,

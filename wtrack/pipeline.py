@@ -148,6 +148,7 @@ def run(
         finally:
             bar.close()
         summary.ids = sorted(ids)
+        rec.camera = tracker.camera  # the final self-calibration, if any, for every frame (a still camera)
         summary.fit_ms = float(np.median(fit_ms)) if fit_ms else 0.0
         summary.detect_ms = float(np.median(det_ms)) if det_ms else None
         if preview is not None:

@@ -18,6 +18,8 @@ class LayoutRoles:
     Attributes:
         root, upper, lower, ground, top: keypoint indices of each group (may be empty).
         lr_pairs: [n, 2] (left, right) keypoint index pairs.
+        upright: keypoint groups on the vertical axis of the upright object, bottom to top (may be empty; a group
+            whose keypoints the layout lacks is left out).
         rest_height: rest height of every keypoint above the skeleton's lowest point, fractions of size, [K].
         rest_kp: rest keypoint positions in the body frame, root at the origin, fractions of size, [K, 3].
         depth_length: rest distance between the upper and lower group centres, fractions of size.
@@ -32,6 +34,7 @@ class LayoutRoles:
     rest_height: np.ndarray
     rest_kp: np.ndarray
     depth_length: float
+    upright: list[np.ndarray]
 
     @classmethod
     def build(cls, skel: Skeleton, layout: str) -> LayoutRoles:
@@ -67,6 +70,7 @@ class LayoutRoles:
             rest_height=rest[:, 1] - floor,
             rest_kp=rest,
             depth_length=depth_length,
+            upright=[g for g in (idx(grp) for grp in init.get("upright", [])) if len(g)],
         )
 
 

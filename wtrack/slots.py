@@ -23,6 +23,7 @@ class Slots:
         size: the person's size (height) [m].
         fixed_size: the size was given (by the caller or the config) and is not re-estimated, bool.
         size_samples: per slot, the ground-plane size estimates [m] so far (their median is the size).
+        size_from: the age at which the current sizing began (0, or when the floor became known), int64.
         hist1, hist2: the pose [m, rad] at the last and the second-last update, [capacity, D].
         hist_n: how many poses the history holds (0, 1 or 2+), int64.
         base: body → camera rotation of the rest pose (x, y, z, w), [capacity, 4].
@@ -35,6 +36,7 @@ class Slots:
     time_since_update: np.ndarray
     size: np.ndarray
     fixed_size: np.ndarray
+    size_from: np.ndarray
     hist1: np.ndarray
     hist2: np.ndarray
     hist_n: np.ndarray
@@ -53,6 +55,7 @@ class Slots:
             time_since_update=np.zeros(n, dtype=np.int64),
             size=np.zeros(n),
             fixed_size=np.zeros(n, dtype=bool),
+            size_from=np.zeros(n, dtype=np.int64),
             hist1=np.zeros((n, dof_count)),
             hist2=np.zeros((n, dof_count)),
             hist_n=np.zeros(n, dtype=np.int64),

@@ -31,7 +31,8 @@ class PersonSpec:
         size: height [m].
         start, end: world floor positions [m] (x, y) at the first and last frame of its appearance.
         first, last: frame range (inclusive) in which the person exists.
-        motion: ``"walk"``, ``"stand"`` or ``"wave"``.
+        motion: ``"walk"``, ``"stand"``, ``"wave"``, ``"crouch"`` or ``"sit"`` (the last two: knees deeply bent,
+            or thighs level as on a chair; not upright).
         facing: heading [rad] for ``stand``/``wave`` (0 = +x); walkers face their direction of travel.
         phase: gait phase offset [rad].
     """
@@ -91,8 +92,8 @@ def pose_dofs(skel: Skeleton, motion: str, t: float, phase: float, speed: float)
         amp = min(1.0, speed / 1.3)
         ph = 2 * np.pi * 0.9 * t + phase
         s = np.sin(ph)
-        put("l_hip.rx", -0.4 * amp * s)
-        put("r_hip.rx", 0.4 * amp * s)
+        put("l_hip.rx", -0.4 * amp * s - 0.18 * amp)  # thighs forward on average: the feet stay under the body
+        put("r_hip.rx", 0.4 * amp * s - 0.18 * amp)
         put("l_knee.r", 0.12 + 0.55 * amp * max(0.0, np.sin(ph + 1.3)))
         put("r_knee.r", 0.12 + 0.55 * amp * max(0.0, np.sin(ph + 1.3 + np.pi)))
         put("l_ankle.rx", 0.15 * amp * s)
@@ -117,6 +118,18 @@ def pose_dofs(skel: Skeleton, motion: str, t: float, phase: float, speed: float)
         put("neck.ry", 0.2 * np.sin(0.5 * w))
         put("l_knee.r", 0.05)
         put("r_knee.r", 0.05)
+    elif motion in ("crouch", "sit"):
+        # Deep knee bend with the trunk leaning forward, or sitting on a chair-high seat (thighs level), with a
+        # slow bob; make_scene puts the feet on the floor.
+        bob = 0.1 * np.sin(2 * np.pi * 0.4 * t + phase)
+        hip, knee, lean = (-1.9 + bob, 2.2 + bob, 0.5) if motion == "crouch" else (-1.5, 1.5 + bob, 0.1)
+        for side in ("l", "r"):
+            put(f"{side}_hip.rx", hip)
+            put(f"{side}_knee.r", knee)
+            put(f"{side}_elbow.r", 0.6)
+        put("spine.rx", lean)
+        put("l_shoulder.rz", 0.2)
+        put("r_shoulder.rz", -0.2)
     else:  # stand: a little sway
         put("spine.rz", 0.03 * np.sin(2 * np.pi * 0.3 * t + phase))
         put("l_elbow.r", 0.15)
@@ -178,6 +191,11 @@ def make_scene(
             dof[0:3] = R_wc @ root_w + t_wc
             base = Rotation.from_matrix(R_wc @ R_wb).as_quat()
             jp, jr = skel.forward_kinematics(dof, spec.size, base)
+            if spec.motion in ("crouch", "sit"):
+                # Lower the body until its lowest point (heel or toe) touches the floor.
+                low = (skel.site_positions(jp, jr, spec.size, np.arange(len(skel.site_names))) - t_wc) @ R_wc
+                dof[0:3] -= R_wc @ np.array([0.0, 0.0, low[:, 2].min()])
+                jp, jr = skel.forward_kinematics(dof, spec.size, base)
             kp3 = skel.site_positions(jp, jr, spec.size, sites)
             if np.any(kp3[:, 2] < 0.2):
                 continue  # behind or at the camera

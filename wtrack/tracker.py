@@ -25,6 +25,7 @@ import numpy as np
 import warp as wp
 
 from .association import associate, association_cost
+from .calibration import SelfCalibration
 from .camera import Camera
 from .config import TrackerConfig
 from .kernels import Data, DofKind, SolveParams, make_data
@@ -149,6 +150,12 @@ class Tracker:
         capacity = shared_data.person_capacity if shared_data is not None else c.capacity
         self.slots = Slots.empty(capacity, self.skeleton.dof_count, self.skeleton.joint_count, self.K)
         self._attach(shared_data if shared_data is not None else make_data(self.model, capacity, self.device))
+        self.calibration: SelfCalibration | None = None
+        if c.self_calibrate and not camera.has_extrinsics and len(self.roles.upright) >= 2:
+            self.calibration = SelfCalibration(camera, self.roles, self.skeleton.size_default,
+                                               estimate_focal=c.estimate_focal)  # fmt: skip
+        self.floor = None
+        """The latest self-calibration (:class:`wtrack.calibration.FloorEstimate`), None until one is made."""
         self.reset()
 
     def _attach(self, data: Data) -> None:
@@ -284,6 +291,7 @@ class Tracker:
         sl.age = np.where(sl.id >= 0, sl.age + 1, sl.age)
         sl.id[lost & (sl.time_since_update > cfg.max_age)] = -1
         self._refine_sizes(frame.candidates, frame.matches)
+        self._self_calibrate(frame)
 
         residual = np.linalg.norm(kp - frame.obs, axis=2)
         residual[frame.w <= 0] = np.nan
@@ -422,7 +430,7 @@ class Tracker:
             s = int(free[i])
             sl.id[s] = self._ids_issued
             self._ids_issued += 1
-            sl.age[s] = sl.time_since_update[s] = sl.hist_n[s] = 0
+            sl.age[s] = sl.time_since_update[s] = sl.hist_n[s] = sl.size_from[s] = 0
             sl.fixed_size[s] = fixed[i]
             sl.size_samples[s] = [] if fixed[i] or not np.isfinite(size[i]) else [float(size[i])]
             self._set_size(s, float(size[i]))
@@ -445,7 +453,8 @@ class Tracker:
         cfg, sl = self.config, self.slots
         if not (cfg.adapt_size and self.camera.has_extrinsics and len(matches)):
             return
-        keep = ~sl.fixed_size[matches[:, 0]] & (sl.age[matches[:, 0]] < cfg.size_frames)
+        m = matches[:, 0]
+        keep = ~sl.fixed_size[m] & (sl.age[m] - sl.size_from[m] < cfg.size_frames)
         slots, m_idx = matches[keep, 0], matches[keep, 1]
         if len(slots) == 0:
             return
@@ -458,3 +467,36 @@ class Tracker:
                 med = float(np.median(sl.size_samples[s]))
                 if abs(med - sl.size[s]) > 0.003 * sl.size[s]:
                     self._set_size(int(s), med)
+
+    def _self_calibrate(self, frame: Frame) -> None:
+        """Feed the frame's candidates (with the ids of the tracks they matched) to the self-calibration and, every
+        ``calibration_interval`` frames, use its latest estimate: the floor becomes the camera's world frame and
+        the live tracks are sized anew."""
+        if self.calibration is None:
+            return
+        cand = frame.candidates
+        track = np.full(len(cand), -1, dtype=np.int64)
+        solved = np.nonzero(frame.solve)[0]
+        track[frame.det_of_slot[solved]] = self.slots.id[solved]
+        self.calibration.add(cand.px, cand.vis_w, self.frame, track)
+        if self.frame % self.config.calibration_interval != 0:
+            return
+        est = self.calibration.estimate()
+        if est is None:
+            return
+        prev, self.floor = self.floor, est
+        moved = prev is None or abs(est.camera_height / prev.camera_height - 1) > 0.02 or (
+            np.degrees(np.arccos(np.clip(est.up_cam @ prev.up_cam, -1, 1))) > 0.5)  # fmt: skip
+        cam = est.camera(self.calibration.base)
+        focal_changed = cam.fx != self.camera.fx or cam.fy != self.camera.fy
+        self.camera = cam
+        if focal_changed:
+            self.data.inputs.camera.assign(np.tile(cam.intrinsics.astype(np.float32), (self.capacity, 1)))
+        if not moved:
+            return
+        # Tracks sized before the floor was known (or under a clearly different estimate) are sized again.
+        sl = self.slots
+        redo = (sl.id >= 0) & ~sl.fixed_size
+        sl.size_from[redo] = sl.age[redo]
+        for s in np.nonzero(redo)[0]:
+            sl.size_samples[s] = []

@@ -1,0 +1,142 @@
+"""Self-calibration: the floor (camera height, pitch, roll) and the focal length from the people seen."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from wtrack import Camera, Tracker, TrackerConfig, load_skeleton
+from wtrack.calibration import calibrate
+from wtrack.camera import look_at
+from wtrack.cli import main
+from wtrack.io.keypoints import write_npz
+from wtrack.roles import LayoutRoles
+from wtrack.synth import PersonSpec, make_scene
+
+HEIGHT_TOL = 0.05  # camera height, relative (the people's mean stature equals the population's here)
+ANGLE_TOL_DEG = 1.5
+STATURES = 1.70 + np.array([-0.1, -0.06, -0.03, 0.0, 0.0, 0.03, 0.06, 0.1])
+
+
+def _camera(height, pitch_deg, fov_deg, roll_deg=0.0, dist=None) -> Camera:
+    target = np.array([0.0, 6.0, height - 6.0 * np.tan(np.radians(pitch_deg))])
+    R, t = look_at(np.array([0.0, 0.0, height]), target)
+    c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    base = Camera.from_fov(1280, 720, fov_deg)
+    return Camera(base.fx, base.fy, base.cx, base.cy, 1280, 720, dist=dist, R=Rz @ R, t=Rz @ t)
+
+
+def _crowd(camera, frames=90, seed=0, layout="body25"):
+    """Eight people standing or walking about (mean stature 1.70 m), two crouching and one sitting."""
+    rng = np.random.default_rng(seed)
+    people = []
+    for i, size in enumerate(STATURES):
+        a, b = (rng.uniform(-3, 3), rng.uniform(3.5, 10)), (rng.uniform(-3, 3), rng.uniform(3.5, 10))
+        people.append(PersonSpec(size, a, b if i % 2 else a, motion="walk" if i % 2 else "stand",
+                                 facing=rng.uniform(0, 2 * np.pi), phase=i))  # fmt: skip
+    for motion in ("crouch", "crouch", "sit"):
+        a = (rng.uniform(-2, 2), rng.uniform(4, 8))
+        people.append(PersonSpec(1.7, a, a, motion=motion, facing=rng.uniform(0, 2 * np.pi)))
+    return make_scene(people, frames, camera=camera, layout=layout, noise_px=2.0, seed=seed)
+
+
+def _intrinsics(cam: Camera) -> Camera:
+    return Camera(cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, dist=cam.dist)
+
+
+def _angles(up):
+    return np.degrees(np.arcsin(-up[2])), np.degrees(np.arctan2(up[0], -up[1]))
+
+
+@pytest.mark.parametrize(
+    "height, pitch, fov, roll, dist",
+    [(1.0, 0.0, 60, 0.0, None), (2.0, 10.0, 60, 4.0, None), (3.0, 25.0, 60, 0.0, None), (1.6, 8.0, 40, 0.0, None),
+     (2.5, 15.0, 100, 0.0, None), (1.8, 10.0, 60, 0.0, [-0.2, 0.05, 0.0, 0.0, 0.0])],
+)  # fmt: skip
+def test_floor_from_people(height, pitch, fov, roll, dist):
+    """Given the intrinsics, the camera height, pitch and roll come from people standing, walking, crouching and
+    sitting, for heights of 1-3 m, pitches of 0-25°, fields of view of 40-100° and lens distortion."""
+    cam = _camera(height, pitch, fov, roll, dist)
+    scene = _crowd(cam)
+    roles = LayoutRoles.build(load_skeleton(), "body25")
+    est = calibrate(scene.frames, _intrinsics(cam), roles, 1.70)
+    true_pitch, true_roll = _angles(cam.R[:, 2])
+    assert abs(est.camera_height / height - 1) < HEIGHT_TOL
+    assert abs(est.pitch_deg - true_pitch) < ANGLE_TOL_DEG and abs(est.roll_deg - true_roll) < ANGLE_TOL_DEG
+    assert est.pitch_observable and est.height_sd is not None and est.height_sd < 0.2
+    world = est.camera(_intrinsics(cam))
+    assert world.sources["R"] == "estimated" and world.sources["fx"] == "given"
+    # The estimated world frame puts the true feet on the floor.
+    for joints in scene.truth_joints[::30]:
+        for pid, jc in joints.items():
+            if scene.persons[pid].motion != "sit":
+                assert abs(world.cam_to_world(jc)[:, 2].min()) < 0.1
+
+
+def test_online_self_calibration_converges_within_three_seconds():
+    """A tracker given only intrinsics estimates the floor online: within 3 s (90 frames at 30 fps) the camera
+    height and pitch are right, standing people's feet are on the floor and people of different statures get
+    different sizes."""
+    cam = _camera(2.0, 10.0, 60)
+    scene = _crowd(cam, frames=90)
+    tr = Tracker(_intrinsics(cam), TrackerConfig(), layout="body25")
+    skel = tr.skeleton
+    feet = [skel.joint_index(n) for n in ("l_ankle", "r_ankle", "l_toe_end", "r_toe_end")]
+    for det in scene.frames:
+        states = tr.update(det)
+    assert tr.floor is not None and tr.camera.has_extrinsics
+    assert abs(tr.floor.camera_height / 2.0 - 1) < HEIGHT_TOL
+    assert abs(tr.floor.pitch_deg - 10.0) < ANGLE_TOL_DEG
+    standing = [s for s in states if s.status.value != "lost" and abs(s.size - 1.7) < 0.2]
+    assert len(standing) >= 5
+    assert np.median([abs(s.joints_world[feet, 2].min()) for s in standing]) < 0.06
+    sizes = sorted(s.size for s in standing)
+    assert sizes[-1] - sizes[0] > 0.08  # statures 1.60-1.80 m are told apart
+
+
+def test_people_in_one_image_column_say_the_pitch_is_unobservable():
+    """Two people side by side in the image centre, at one distance: their axes cannot tell the camera's tilt
+    toward them, so the estimate says so (and assumes a level camera) instead of inventing a pitch."""
+    cam = _camera(1.6, 8.0, 60)
+    people = [PersonSpec(1.7, (-0.25, 5.0), (-0.25, 5.0), motion="wave", facing=-np.pi / 2),
+              PersonSpec(1.7, (0.25, 5.1), (0.25, 5.1), motion="stand", facing=-np.pi / 2)]  # fmt: skip
+    scene = make_scene(people, 60, camera=cam, layout="body25", noise_px=2.0, seed=3)
+    est = calibrate(scene.frames, _intrinsics(cam), LayoutRoles.build(load_skeleton(), "body25"), 1.70,
+                    estimate_focal=True, with_uncertainty=False)  # fmt: skip
+    assert not est.pitch_observable and abs(est.pitch_deg) < 1.0
+    assert est.focal_observable is False and est.focal == cam.fx  # the given focal length is kept
+    assert "not observable" in est.summary()
+
+
+def test_given_extrinsics_are_not_estimated_again():
+    """A camera with extrinsics is used as given: no self-calibration runs."""
+    cam = _camera(2.0, 10.0, 60)
+    tr = Tracker(cam, TrackerConfig(), layout="body25")
+    assert tr.calibration is None
+    for det in _crowd(cam, frames=20).frames:
+        tr.update(det)
+    assert tr.camera is cam and tr.floor is None
+
+
+def test_cli_estimates_the_floor_and_saves_the_camera(tmp_path):
+    """``wtrack track`` on keypoints with only the image size calibrates from the whole input, records what it
+    estimated in the result JSON, and ``--save-camera`` writes a camera.json that a later run reuses."""
+    cam = _camera(2.0, 10.0, 60)
+    write_npz(tmp_path / "kp.npz", _crowd(cam, frames=60).frames, fps=30.0)
+    saved = tmp_path / "cam.json"
+    rc = main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--size", "1280x720", "--out",
+               str(tmp_path / "r.json"), "--save-camera", str(saved), "--quiet"])  # fmt: skip
+    assert rc == 0
+    doc = json.loads((tmp_path / "r.json").read_text())
+    c = doc["camera"]
+    assert c["estimated"] is True and c["sources"]["R"] == "estimated" and c["sources"]["t"] == "estimated"
+    assert abs(c["estimate"]["camera_height_m"] / 2.0 - 1) < HEIGHT_TOL
+    assert "joints_world" in doc["frames"][-1]["persons"][0]
+    again = Camera.load(saved)
+    assert again.has_extrinsics and np.allclose(again.R, np.array(c["R"]))
+    rc = main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--camera", str(saved), "--out",
+               str(tmp_path / "r2.json"), "--quiet"])  # fmt: skip
+    assert rc == 0 and "estimated" not in json.loads((tmp_path / "r2.json").read_text())["camera"]
