@@ -123,20 +123,24 @@ def test_given_extrinsics_are_not_estimated_again():
 
 def test_cli_estimates_the_floor_and_saves_the_camera(tmp_path):
     """``wtrack track`` on keypoints with only the image size calibrates from the whole input, records what it
-    estimated in the result JSON, and ``--save-camera`` writes a camera.json that a later run reuses."""
+    estimated in the result JSON, and ``--save-camera`` writes a camera.json that a later run reuses; a focal length
+    that is given cannot be estimated again."""
     cam = _camera(2.0, 10.0, 60)
     write_npz(tmp_path / "kp.npz", _crowd(cam, frames=60).frames, fps=30.0)
     saved = tmp_path / "cam.json"
-    rc = main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--size", "1280x720", "--out",
+    rc = main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--size", "1280x720", "--estimate-focal", "--out",
                str(tmp_path / "r.json"), "--save-camera", str(saved), "--quiet"])  # fmt: skip
     assert rc == 0
     doc = json.loads((tmp_path / "r.json").read_text())
     c = doc["camera"]
     assert c["estimated"] is True and c["sources"]["R"] == "estimated" and c["sources"]["t"] == "estimated"
     assert abs(c["estimate"]["camera_height_m"] / 2.0 - 1) < HEIGHT_TOL
+    assert "focal_observable" in c["estimate"]  # sought; its answer (kept or estimated) is recorded
     assert "joints_world" in doc["frames"][-1]["persons"][0]
     again = Camera.load(saved)
     assert again.has_extrinsics and np.allclose(again.R, np.array(c["R"]))
     rc = main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--camera", str(saved), "--out",
                str(tmp_path / "r2.json"), "--quiet"])  # fmt: skip
     assert rc == 0 and "estimated" not in json.loads((tmp_path / "r2.json").read_text())["camera"]
+    assert main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--fov", "60", "--estimate-focal", "--out",
+                 str(tmp_path / "r3.json"), "--quiet"]) == 2  # fmt: skip

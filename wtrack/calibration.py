@@ -33,6 +33,8 @@ from .roles import LayoutRoles, group_mean
 
 MIN_SAMPLES = 30
 """Upright-person samples needed before a floor estimate is made."""
+MAX_ESTIMATE_SAMPLES = 1500
+"""An estimate uses at most this many samples, evenly spread over those kept (about 40 ms on one CPU core)."""
 UP_PRIOR = 2.0e-4
 """Weight of the pull of the up estimate toward image up, relative to the samples' total weight."""
 DEGENERATE_SPREAD = 0.02
@@ -425,7 +427,9 @@ class SelfCalibration:
         """The current estimate, or None while too few upright samples have been seen."""
         if self._count < MIN_SAMPLES:
             return None
-        return self._estimate(self.samples.arrays())
+        arrays = self.samples.arrays()
+        stride = -(-len(arrays[0]) // MAX_ESTIMATE_SAMPLES)
+        return self._estimate(tuple(a[::stride] for a in arrays) if stride > 1 else arrays)
 
     def _estimate(self, arrays) -> FloorEstimate | None:
         given = self._fit(self.base.fx, arrays)

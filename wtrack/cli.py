@@ -85,7 +85,9 @@ def _self_calibration(args, camera, cfg, layout: str, keypoints):
     skeleton = load_skeleton(args.skeleton)
     roles = LayoutRoles.build(skeleton, layout)
     on = not camera.has_extrinsics and not args.no_calibration and len(roles.upright) >= 2
-    cfg = cfg.replace(self_calibrate=on, estimate_focal=on and focal_unknown)
+    if args.estimate_focal and not focal_unknown:
+        raise UsageError("--estimate-focal is for input whose focal length is unknown: drop --fov or --camera")
+    cfg = cfg.replace(self_calibrate=on, estimate_focal=on and args.estimate_focal)
     if not on or keypoints is None:
         return camera, cfg
     est = calibrate(keypoints, camera, roles, skeleton.size_default, estimate_focal=cfg.estimate_focal,
@@ -332,6 +334,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="do not estimate the floor (and focal length) from the people seen",
     )
     t.add_argument(
+        "--estimate-focal",
+        action="store_true",
+        help="experimental: also estimate the focal length from the people seen (without --fov or --camera)",
+    )
+    t.add_argument(
         "--save-camera",
         metavar="CAM.json",
         help="write the camera used, with what was estimated, as a camera.json for later runs",
@@ -369,6 +376,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--noise", help="comma-separated: none,low,realistic")
     e.add_argument("--configs", help="semicolon-separated configuration names")
     e.add_argument("--frames", type=int, help="frames per scene")
+    e.add_argument(
+        "--camera",
+        metavar="full,intrinsics,size",
+        help="what the tracker is told of each scene's camera (comma-separated; default full); without "
+        "the extrinsics the floor is self-calibrated, without a focal length that too",
+    )
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=lambda a: __import__("wtrack.eval.runner", fromlist=["main"]).main(a))
 

@@ -154,6 +154,7 @@ class Tracker:
         if c.self_calibrate and not camera.has_extrinsics and len(self.roles.upright) >= 2:
             self.calibration = SelfCalibration(camera, self.roles, self.skeleton.size_default,
                                                estimate_focal=c.estimate_focal)  # fmt: skip
+        self._calibrated_at = 0
         self.floor = None
         """The latest self-calibration (:class:`wtrack.calibration.FloorEstimate`), None until one is made."""
         self.reset()
@@ -479,9 +480,13 @@ class Tracker:
         solved = np.nonzero(frame.solve)[0]
         track[frame.det_of_slot[solved]] = self.slots.id[solved]
         self.calibration.add(cand.px, cand.vis_w, self.frame, track)
-        if self.frame % self.config.calibration_interval != 0:
+        # Estimate again once the evidence has grown by a quarter: updates thin out as the estimate settles, so
+        # their cost (tens of ms) stays off most frames.
+        count = self.calibration.sample_count
+        if self.frame % self.config.calibration_interval != 0 or count < 1.25 * self._calibrated_at:
             return
         est = self.calibration.estimate()
+        self._calibrated_at = count
         if est is None:
             return
         prev, self.floor = self.floor, est

@@ -13,8 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..calibration import calibrate
+from ..camera import DEFAULT_FOV_DEG, Camera
 from ..config import TrackerConfig
 from ..errors import UsageError
+from ..roles import LayoutRoles
 from ..skeleton import load_skeleton
 from ..synth import EVAL_JOINTS
 from ..tracker import Tracker
@@ -130,10 +133,42 @@ SCENES = {
 }
 
 
-def evaluate(scene, cfg: TrackerConfig, device: str | None = None) -> dict:
-    """Track a rendered scene with ``cfg`` and score it."""
+CAMERA_INFO = ("full", "intrinsics", "size", "intrinsics-nocal")
+"""What the tracker is told of the scene's camera: everything; the intrinsics only (the floor is self-calibrated);
+the image size only (a 60° field of view is assumed and the focal length estimated where observable); the
+intrinsics without self-calibration (everyone the default size, the camera frame as world: the baseline)."""
+
+
+def scene_camera_as_given(camera: Camera, info: str) -> tuple[Camera, bool]:
+    """The scene's camera reduced to what ``info`` says is known, and whether the focal length is to be estimated."""
+    if info == "full":
+        return camera, False
+    if info.startswith("intrinsics"):
+        return Camera(camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height, dist=camera.dist), False
+    return Camera.from_fov(camera.width, camera.height, DEFAULT_FOV_DEG, dist=camera.dist), True
+
+
+def evaluate(scene, cfg: TrackerConfig, device: str | None = None, camera_info: str = "full") -> dict:
+    """Track a rendered scene with ``cfg`` and score it. Without the full camera, the floor (and the focal length)
+    are self-calibrated from the whole scene first, as ``wtrack track`` does for keypoint input."""
     skel = load_skeleton()
-    tr = Tracker(scene.camera, cfg, layout=scene.layout, device=device)
+    camera, estimate_focal = scene_camera_as_given(scene.camera, camera_info)
+    calib = {}
+    if camera_info == "intrinsics-nocal":
+        cfg = cfg.replace(self_calibrate=False)
+    elif camera_info != "full":
+        roles = LayoutRoles.build(skel, scene.layout)
+        est = calibrate(scene.frames, camera, roles, skel.size_default, estimate_focal=estimate_focal,
+                        with_uncertainty=False)  # fmt: skip
+        if est is not None:
+            true = scene.camera
+            up = true.R[:, 2]
+            calib = {"cam_height_err_pct": (est.camera_height / true.center_world[2] - 1) * 100,
+                     "pitch_err_deg": est.pitch_deg - float(np.degrees(np.arcsin(-up[2]))),
+                     "focal_err_pct": (est.focal / true.fx - 1) * 100}  # fmt: skip
+            camera = est.camera(camera)
+        cfg = cfg.replace(self_calibrate=False)
+    tr = Tracker(camera, cfg, layout=scene.layout, device=device)
     ji = [skel.joint_index(n) for n in EVAL_JOINTS]
     scorer = SequenceScorer(joints=ji, bones=[(int(skel.joint_parent[j]), j) for j in ji if j > 0 and
                                               int(skel.joint_parent[j]) in ji], sizes=scene.sizes)  # fmt: skip
@@ -142,11 +177,13 @@ def evaluate(scene, cfg: TrackerConfig, device: str | None = None) -> dict:
         scorer.add(f, scene.truth_joints[f], scene.truth_ids[f], scene.fully_visible[f], tr.update(det))
     out = scorer.summary()
     out["ms_per_frame"] = (time.perf_counter() - t) / max(len(scene.frames), 1) * 1e3
+    out.update(calib)
     return out
 
 
 def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: list[str], frames: int | None = None,
-             progress: bool = True, device: str | None = None) -> list[dict]:  # fmt: skip
+             progress: bool = True, device: str | None = None,
+             cameras: tuple[str, ...] = ("full",)) -> list[dict]:  # fmt: skip
     rows = []
     for sname in scenes:
         spec = SCENES[sname]
@@ -156,34 +193,42 @@ def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: lis
             # A stable seed (Python's hash() of strings changes from run to run).
             seed = zlib.crc32(f"{sname}/{noise}".encode())
             scene = render(sname, placements, n, camera, NoiseModel.named(noise), seed=seed)
-            for cname in configs:
+            for cname, cam in ((c, k) for c in configs for k in cameras):
                 t = time.perf_counter()
-                res = evaluate(scene, CONFIGS[cname](), device)
-                res.update(scene=sname, noise=noise, config=cname, frames=n, people=len(placements))
+                res = evaluate(scene, CONFIGS[cname](), device, cam)
+                res.update(scene=sname, noise=noise, config=cname, frames=n, people=len(placements), camera=cam)
                 rows.append(res)
                 if progress:
-                    print(f"  {sname:7s} {noise:9s} {cname:28s} MPJPE {res.get('mpjpe_mm', float('nan')):6.1f} mm  "
+                    print(f"  {sname:7s} {noise:9s} {cname:28s} {cam:10s} "
+                          f"MPJPE {res.get('mpjpe_mm', float('nan')):6.1f} mm  "
                           f"PA {res.get('pa_mpjpe_mm', float('nan')):5.1f}  cov {res['coverage'] * 100:5.1f}%  "
                           f"sw {res['id_switches']}  ({time.perf_counter() - t:.1f} s)", flush=True)  # fmt: skip
     return rows
 
 
 def markdown(rows: list[dict]) -> str:
+    calib = any(r.get("camera", "full") != "full" for r in rows)
     head = ("| scene | noise | configuration | MPJPE mm | PA-MPJPE mm | abs. MPJPE mm | root mm (% depth) | "
             "accel mm/f² | bone mm | height mm | coverage | false tracks | id switches | ms/frame |")  # fmt: skip
-    lines = [head, "|" + "---|" * 14]
+    if calib:
+        head += " camera given | camera height err % | pitch err ° | focal err % |"
+    lines = [head, "|" + "---|" * (18 if calib else 14)]
     for r in rows:
 
         def g(k, fmt="{:.0f}", r=r):
             v = r.get(k, float("nan"))
             return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else fmt.format(v)
 
+        cells = ""
+        if calib:
+            errors = " | ".join(g(k, "{:+.1f}") for k in ("cam_height_err_pct", "pitch_err_deg", "focal_err_pct"))
+            cells = f" {r.get('camera', 'full')} | {errors} |"
         lines.append(
             f"| {r['scene']} ({r['people']}) | {r['noise']} | {r['config']} | {g('mpjpe_mm')} | {g('pa_mpjpe_mm')} | "
             f"{g('abs_mpjpe_mm')} | "
             f"{g('root_mm')} ({g('root_pct_depth', '{:.1f}')}%) | {g('accel_mm_per_frame2', '{:.1f}')} | "
             f"{g('bone_mm')} | {g('height_mm')} | {g('coverage', '{:.1%}')} | {g('false_track_rate', '{:.1%}')} | "
-            f"{r['id_switches']} | {g('ms_per_frame', '{:.1f}')} |"
+            f"{r['id_switches']} | {g('ms_per_frame', '{:.1f}')} |" + cells
         )
     return "\n".join(lines) + "\n"
 
@@ -203,7 +248,12 @@ def main(args) -> int:
             raise UsageError(f"unknown configuration '{c}' (known: {'; '.join(CONFIGS)})")
     frames = args.frames or (60 if args.quick else None)
     t = time.perf_counter()
-    rows = run_eval(shared, scenes=scenes, noises=noises, configs=configs, frames=frames, progress=not args.quiet)
+    cameras = tuple(args.camera.split(",")) if args.camera else ("full",)
+    for c in cameras:
+        if c not in CAMERA_INFO:
+            raise UsageError(f"--camera {c}: unknown (known: {', '.join(CAMERA_INFO)})")
+    rows = run_eval(shared, scenes=scenes, noises=noises, configs=configs, frames=frames, progress=not args.quiet,
+                    cameras=cameras)  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.md").write_text(markdown(rows))
