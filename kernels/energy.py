@@ -5,8 +5,12 @@
     E_L   = Σ_d (max(0, θ_d − hi_d) + min(0, θ_d − lo_d))²      (joint limits) [rad²]
     E_A   = Σ_d s_d · (θ_d − θ̂_d)²                              (smoothness against the motion prediction θ̂)
     E_P   = Σ_d prior_d · θ_d²                                   (a pull to the rest pose; not in the paper)
+    E_F   = Σ_feet min(0, h_k)²,  E_C = h_low²                    (floor: feet not below it, the lowest on it)
 
-Maximising E is minimising the cost F = Σ_k w_k(1 − exp(−r_k²/σ²)) + w_L·E_L + w_A·E_A + w_P·E_P = Σ_k w_k − E
+E_F and E_C (not in the paper) act where a floor is known: h_k is a foot keypoint's height above the floor minus its
+height when standing [m], and h_low the lowest of them. E also subtracts w_F·E_F + w_C·E_C.
+
+Maximising E is minimising the cost F = Σ_k w_k(1 − exp(−r_k²/σ²)) + w_L·E_L + w_A·E_A + w_P·E_P (+ floor) = Σ w − E
 (the fit term as a Welsch robust loss). The solvers linearise F by iteratively reweighted least squares: with
 ω_k = w_k/σ²·exp(−r_k²/σ²) and the residual Jacobian J_k, g = ½∇F = Σ_k ω_k J_kᵀ r_k + (prior terms) and the
 Gauss–Newton matrix H = Σ_k ω_k J_kᵀ J_k + diag(prior terms).
@@ -57,6 +61,41 @@ def person_dof_terms(p: int, d: int, model: ModelArrays, inputs_in: PersonInputs
 
 
 @wp.func
+def contact_height(p: int, k: int, x: wp.vec3, inputs_in: PersonInputs) -> float:
+    """Height [m] of keypoint k (at camera-frame x) above the floor, less its height when standing."""
+    f = inputs_in.floor[p]
+    return f[0] * x[0] + f[1] * x[1] + f[2] * x[2] + f[3] - inputs_in.kp_floor[p, k]
+
+
+@wp.func
+def lowest_contact(p: int, model: ModelArrays, inputs_in: PersonInputs, kin_in: Kinematics) -> int:
+    """The foot keypoint nearest the floor (relative to standing), -1 where no floor is known."""
+    f = inputs_in.floor[p]
+    best = int(-1)  # noqa: UP018 (a dynamic Warp variable)
+    low = float(1.0e9)  # noqa: UP018 (a dynamic Warp variable)
+    if f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0:
+        return best
+    for k in range(model.kp_joint.shape[0]):
+        if model.kp_contact_row[k] >= 0:
+            h = contact_height(p, k, keypoint_world(p, k, model, inputs_in, kin_in), inputs_in)
+            if h < low:
+                low = h
+                best = k
+    return best
+
+
+@wp.func
+def contact_weight(h: float, lowest: bool, w_floor: float, w_contact: float) -> float:
+    """Weight ω of a foot's floor residual h [m] (cost ω·h²): penetration, plus contact for the lowest foot."""
+    w = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    if h < 0.0:
+        w = w_floor
+    if lowest:
+        w += w_contact
+    return w
+
+
+@wp.func
 def fit_cost(w: float, r2: float, s2: float) -> float:
     """One keypoint's Welsch cost w(1 − exp(−r²/σ²)) (r² [px²], σ² [px²])."""
     return w * (1.0 - wp.exp(-r2 / s2))
@@ -77,13 +116,18 @@ def keypoint_residual(p: int, k: int, model: ModelArrays, inputs_in: PersonInput
 
 @wp.func
 def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float),
-                     kin_in: Kinematics, w_limit: float, w_pose: float,
+                     kin_in: Kinematics, w_limit: float, w_pose: float, w_floor: float, w_contact: float,
                      r2_out: wp.array2d(dtype=float)) -> float:  # fmt: skip
-    """Squared reprojection errors [px²] into r2_out[p]; returns the σ-independent part w_L·E_L + w_A·E_A + w_P·E_P."""
+    """Squared reprojection errors [px²] into r2_out[p]; returns the σ-independent part of the cost
+    w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C."""
+    lowest = lowest_contact(p, model, inputs_in, kin_in)
+    prior = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for k in range(model.kp_joint.shape[0]):
         r = keypoint_residual(p, k, model, inputs_in, kin_in)
         r2_out[p, k] = wp.dot(r, r)
-    prior = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+        if lowest >= 0 and model.kp_contact_row[k] >= 0:
+            h = contact_height(p, k, keypoint_world(p, k, model, inputs_in, kin_in), inputs_in)
+            prior += contact_weight(h, k == lowest, w_floor, w_contact) * h * h
     for d in range(dof_in.shape[1]):
         prior += person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)[0]
     return prior
@@ -124,8 +168,8 @@ def keypoint_linearisation(p: int, k: int, x: wp.vec3, sigma_p: float, inputs_in
 @wp.func
 def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: PersonInputs,
                      dof_in: wp.array2d(dtype=float), kin_in: Kinematics, w_limit: float, w_pose: float,
-                     rows: wp.array2d(dtype=wp.vec2), hess_out: wp.array3d(dtype=float),
-                     grad_out: wp.array2d(dtype=float)):  # fmt: skip
+                     w_floor: float, w_contact: float, rows: wp.array2d(dtype=wp.vec2),
+                     hess_out: wp.array3d(dtype=float), grad_out: wp.array2d(dtype=float)):  # fmt: skip
     """g = ½∇F and the lower triangle of H (see the module docstring) of person p, by one thread.
 
     Only the DOFs on a keypoint's chain have non-zero columns: they are gathered into ``rows[p]`` ([P, C]
@@ -161,6 +205,29 @@ def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: Pers
                     # A scale shared by several bones of the chain appears once per bone: the sums add its columns.
                     if db <= da:
                         hess_out[p, da, db] = hess_out[p, da, db] + omega * wp.dot(ra, rows[p, b])
+    lowest = lowest_contact(p, model, inputs_in, kin_in)
+    if lowest >= 0:
+        up = wp.vec3(inputs_in.floor[p][0], inputs_in.floor[p][1], inputs_in.floor[p][2])
+        for k in range(model.kp_joint.shape[0]):
+            if model.kp_contact_row[k] >= 0:
+                x = keypoint_world(p, k, model, inputs_in, kin_in)
+                h = contact_height(p, k, x, inputs_in)
+                omega = contact_weight(h, k == lowest, w_floor, w_contact)
+                if omega > 0.0:
+                    # One residual row: dh/dθ = up·dx/dθ along the foot's chain.
+                    n = int(0)  # noqa: UP018 (a dynamic Warp variable)
+                    for i in range(model.kp_chain_dof.shape[1]):
+                        if model.kp_chain_dof[k, i] < 0:
+                            break
+                        rows[p, i] = wp.vec2(wp.dot(up, chain_derivative(p, k, i, x, model, dof_in, kin_in)), 0.0)
+                        n = i + 1
+                    for a in range(n):
+                        da = model.kp_chain_dof[k, a]
+                        grad_out[p, da] = grad_out[p, da] + omega * rows[p, a][0] * h
+                        for b in range(n):
+                            db = model.kp_chain_dof[k, b]
+                            if db <= da:
+                                hess_out[p, da, db] = hess_out[p, da, db] + omega * rows[p, a][0] * rows[p, b][0]
     for d in range(D):
         t = person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)
         hess_out[p, d, d] = hess_out[p, d, d] + t[2]
@@ -169,13 +236,13 @@ def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: Pers
 
 @wp.kernel
 def _energy(model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float), w_limit: float,
-            w_pose: float, kin_out: Kinematics, r2_out: wp.array2d(dtype=float),
+            w_pose: float, w_floor: float, w_contact: float, kin_out: Kinematics, r2_out: wp.array2d(dtype=float),
             energy_out: wp.array(dtype=float)):  # fmt: skip
     p = wp.tid()
     if inputs_in.active[p] == 0:
         return
     fk_person(p, model, inputs_in, dof_in, kin_out)
-    prior = person_residuals(p, model, inputs_in, dof_in, kin_out, w_limit, w_pose, r2_out)
+    prior = person_residuals(p, model, inputs_in, dof_in, kin_out, w_limit, w_pose, w_floor, w_contact, r2_out)
     f = fit_total(p, inputs_in.sigma[p], inputs_in.obs_w, r2_out) + prior
     energy_out[p] = weight_total(p, inputs_in.obs_w) - f
 
@@ -189,7 +256,15 @@ def energy(model: Model, data: Data, params: SolveParams) -> None:
     wp.launch(
         _energy,
         dim=data.person_capacity,
-        inputs=[model.arrays, data.inputs, data.dof, float(params.w_limit), float(params.w_pose)],
+        inputs=[
+            model.arrays,
+            data.inputs,
+            data.dof,
+            float(params.w_limit),
+            float(params.w_pose),
+            float(params.w_floor),
+            float(params.w_contact),
+        ],
         outputs=[data.kin, r2, data.energy],
         device=data.device,
     )

@@ -32,15 +32,19 @@ def chain_derivative(p: int, k: int, i: int, x: wp.vec3, model: ModelArrays, dof
 
 
 @wp.func
-def keypoint_rows(p: int, k: int, x: wp.vec3, ju: wp.vec3, jv: wp.vec3, model: ModelArrays,
-                  dof_in: wp.array2d(dtype=float), kin_in: Kinematics, rows_out: wp.array3d(dtype=float)):  # fmt: skip
-    """Dense rows 2k, 2k+1 of person p's Jacobian: (ju, jv)·dx/dθ for every DOF, zero off the keypoint's chain.
+def keypoint_rows(p: int, k: int, x: wp.vec3, ju: wp.vec3, jv: wp.vec3, jf: wp.vec3, row_f: int,
+                  model: ModelArrays, dof_in: wp.array2d(dtype=float), kin_in: Kinematics,
+                  rows_out: wp.array3d(dtype=float)):  # fmt: skip
+    """Dense rows 2k, 2k+1 of person p's Jacobian, (ju, jv)·dx/dθ for every DOF, zero off the keypoint's chain;
+    and, when ``row_f`` ≥ 0, row ``row_f`` = jf·dx/dθ (a floor-contact residual of the same point).
 
-    ju, jv are the projection's Jacobian rows at the keypoint x, already scaled as the caller needs.
+    ju, jv, jf are the residuals' gradients with respect to the keypoint x, already scaled as the caller needs.
     """
     for d in range(rows_out.shape[2]):
         rows_out[p, 2 * k, d] = 0.0
         rows_out[p, 2 * k + 1, d] = 0.0
+        if row_f >= 0:
+            rows_out[p, row_f, d] = 0.0
     for i in range(model.kp_chain_dof.shape[1]):
         d = model.kp_chain_dof[k, i]
         if d < 0:
@@ -48,6 +52,8 @@ def keypoint_rows(p: int, k: int, x: wp.vec3, ju: wp.vec3, jv: wp.vec3, model: M
         dx = chain_derivative(p, k, i, x, model, dof_in, kin_in)
         rows_out[p, 2 * k, d] = rows_out[p, 2 * k, d] + wp.dot(ju, dx)
         rows_out[p, 2 * k + 1, d] = rows_out[p, 2 * k + 1, d] + wp.dot(jv, dx)
+        if row_f >= 0:
+            rows_out[p, row_f, d] = rows_out[p, row_f, d] + wp.dot(jf, dx)
 
 
 @wp.kernel
@@ -58,7 +64,8 @@ def _residual_jacobian(model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.a
         return
     x = keypoint_world(p, k, model, inputs_in, kin_in)
     cam = inputs_in.camera[p]
-    keypoint_rows(p, k, x, project_jacobian_u(x, cam), project_jacobian_v(x, cam), model, dof_in, kin_in, jac_out)
+    ju, jv = project_jacobian_u(x, cam), project_jacobian_v(x, cam)
+    keypoint_rows(p, k, x, ju, jv, wp.vec3(0.0), -1, model, dof_in, kin_in, jac_out)
 
 
 def residual_jacobian(model: Model, data: Data, jac_out: wp.array) -> None:

@@ -67,8 +67,8 @@ def applied_step(d: int, use_lm: int, best: float, step: float, model: ModelArra
 
 @wp.func
 def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float, w_limit: float, w_pose: float,
-                model: ModelArrays, inputs_in: PersonInputs, dof_out: wp.array2d(dtype=float), kin_out: Kinematics,
-                sc: LMScratch) -> int:  # fmt: skip
+                w_floor: float, w_contact: float, model: ModelArrays, inputs_in: PersonInputs,
+                dof_out: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch) -> int:  # fmt: skip
     """Iteration ``it`` of person p: apply the last step, evaluate F, accept or reject, adapt λ. Returns accept."""
     D = dof_out.shape[1]
     if it > 0:
@@ -77,7 +77,7 @@ def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float,
     else:
         sc.lam[p] = lm_lambda
     fk_person(p, model, inputs_in, dof_out, kin_out)
-    prior = person_residuals(p, model, inputs_in, dof_out, kin_out, w_limit, w_pose, sc.kp_r2)
+    prior = person_residuals(p, model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor, w_contact, sc.kp_r2)
     # A step is judged at the σ it was computed for; the best pose's residuals are kept, so its cost at that σ is
     # exact even while σ anneals.
     s0, s1 = inputs_in.sigma_start[p], inputs_in.sigma[p]

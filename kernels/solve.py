@@ -44,7 +44,7 @@ class SolveScratch:
 def choose_implementation(model: Model, device: wp.context.Devicelike, params: SolveParams) -> str:
     """``"tiled"`` for LM on a CUDA device when the skeleton fits the tiles, else ``"thread"``."""
     dev = wp.get_device(device)
-    fits = model.dof_count <= TILE and 2 * model.keypoint_count <= TILE
+    fits = model.dof_count <= TILE and 2 * model.keypoint_count + model.contact_count <= TILE
     return "tiled" if params.method == "lm" and dev.is_cuda and fits else "thread"
 
 
@@ -54,8 +54,9 @@ def make_scratch(model: Model, capacity: int, device: wp.context.Devicelike, imp
         raise ValueError(f"implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}")
     P, D, K, C = capacity, model.dof_count, model.keypoint_count, model.chain_length
     tiled = implementation == "tiled"
-    if tiled and (D > TILE or 2 * K > TILE):
-        raise ValueError(f"the tiled solver handles ≤ {TILE} DOFs and ≤ {TILE // 2} keypoints (got {D}, {K})")
+    if tiled and (D > TILE or 2 * K + model.contact_count > TILE):
+        raise ValueError(f"the tiled solver handles ≤ {TILE} DOFs and ≤ {TILE} residual rows (got {D} DOFs, "
+                         f"{2 * K + model.contact_count} rows)")  # fmt: skip
     T = TILE if tiled else D
     Pt = P if tiled else 0  # arrays only the tiled implementation uses
     z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=device)  # noqa: E731
@@ -102,21 +103,22 @@ def _solve_damped(p: int, D: int, sc: LMScratch):
 
 
 @wp.kernel
-def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float, w_pose: float, ga_step: float,
-                  model: ModelArrays, inputs_in: PersonInputs, dof_out: wp.array2d(dtype=float), kin_out: Kinematics,
-                  sc: LMScratch, kp_px_out: wp.array2d(dtype=wp.vec2), energy_out: wp.array(dtype=float)):  # fmt: skip
+def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float, w_pose: float, w_floor: float,
+                  w_contact: float, ga_step: float, model: ModelArrays, inputs_in: PersonInputs,
+                  dof_out: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch,
+                  kp_px_out: wp.array2d(dtype=wp.vec2), energy_out: wp.array(dtype=float)):  # fmt: skip
     p = wp.tid()
     if inputs_in.active[p] == 0:
         return
     D = dof_out.shape[1]
     for it in range(iterations + 1):
-        accept = lm_evaluate(p, it, iterations, use_lm, lm_lambda, w_limit, w_pose, model, inputs_in, dof_out,
-                             kin_out, sc)  # fmt: skip
+        accept = lm_evaluate(p, it, iterations, use_lm, lm_lambda, w_limit, w_pose, w_floor, w_contact, model,
+                             inputs_in, dof_out, kin_out, sc)  # fmt: skip
         if it == iterations:
             break
         if accept != 0:
-            normal_equations(p, sc.sigma_lin[p], model, inputs_in, dof_out, kin_out, w_limit, w_pose, sc.rows,
-                             sc.hess, sc.grad)  # fmt: skip
+            normal_equations(p, sc.sigma_lin[p], model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor,
+                             w_contact, sc.rows, sc.hess, sc.grad)  # fmt: skip
         if use_lm != 0:
             _solve_damped(p, D, sc)
         else:
@@ -126,14 +128,15 @@ def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float
 
 
 @wp.kernel
-def _linearize_thread(w_limit: float, w_pose: float, model: ModelArrays, inputs_in: PersonInputs,
-                      dof_in: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch):  # fmt: skip
+def _linearize_thread(w_limit: float, w_pose: float, w_floor: float, w_contact: float, model: ModelArrays,
+                      inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float), kin_out: Kinematics,
+                      sc: LMScratch):  # fmt: skip
     p = wp.tid()
     if inputs_in.active[p] == 0:
         return
     fk_person(p, model, inputs_in, dof_in, kin_out)
-    normal_equations(p, inputs_in.sigma[p], model, inputs_in, dof_in, kin_out, w_limit, w_pose, sc.rows, sc.hess,
-                     sc.grad)  # fmt: skip
+    normal_equations(p, inputs_in.sigma[p], model, inputs_in, dof_in, kin_out, w_limit, w_pose, w_floor, w_contact,
+                     sc.rows, sc.hess, sc.grad)  # fmt: skip
 
 
 def _check(model: Model, data: Data, scratch: SolveScratch) -> None:
@@ -151,7 +154,7 @@ def solve(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) 
     """
     _check(model, data, scratch)
     P, n, dev = data.person_capacity, int(params.iterations), data.device
-    lm_args = [float(params.lm_lambda), float(params.w_limit), float(params.w_pose)]
+    lm_args = [float(params.lm_lambda), *_weights(params)]
     outputs = [data.dof, data.kin, scratch.arrays, data.kp_px, data.energy]
     if params.method == "gradient" or scratch.implementation == "thread":
         use_lm = int(params.method == "lm")
@@ -166,10 +169,15 @@ def solve(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) 
         _tiled_linearize(model, data, params, scratch)
 
 
+def _weights(params: SolveParams) -> list[float]:
+    """The energy's term weights in kernel argument order: w_L, w_P, w_F, w_C."""
+    return [float(params.w_limit), float(params.w_pose), float(params.w_floor), float(params.w_contact)]
+
+
 def _tiled_linearize(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) -> None:
     dev = data.device
     wp.launch(weighted_rows_kernel, dim=(data.person_capacity, model.keypoint_count + model.dof_count),
-              inputs=[float(params.w_limit), float(params.w_pose), model.arrays, data.inputs, data.dof, data.kin],
+              inputs=[*_weights(params), model.arrays, data.inputs, data.dof, data.kin],
               outputs=[scratch.arrays], device=dev)  # fmt: skip
     sc = scratch.arrays
     wp.launch_tiled(normal_solve_kernel, dim=[data.person_capacity],
@@ -188,7 +196,7 @@ def linearize(model: Model, data: Data, params: SolveParams, scratch: SolveScrat
     sc = scratch.arrays
     if scratch.implementation == "thread":
         wp.launch(_linearize_thread, dim=data.person_capacity,
-                  inputs=[float(params.w_limit), float(params.w_pose), model.arrays, data.inputs, data.dof],
+                  inputs=[*_weights(params), model.arrays, data.inputs, data.dof],
                   outputs=[data.kin, sc], device=data.device)  # fmt: skip
         return
     forward_kinematics(model, data)

@@ -10,14 +10,15 @@ iteration is three launches (captured in a CUDA graph by the caller):
 3. per person, a block of ``BLOCK`` threads: H = (√ωJ)ᵀ(√ωJ) + diag, g = (√ωJ)ᵀ(√ωr) + DOF terms, the damped
    Cholesky solve.
 
-Limits: DOFs ≤ TILE and 2·keypoints ≤ TILE (TILE = 64: the human skeleton has 63 DOFs and BODY_25 50 rows).
+Limits: DOFs ≤ TILE and 2·keypoints + foot keypoints ≤ TILE (TILE = 64: the human skeleton has 63 DOFs, BODY_25
+50 reprojection rows and 4 floor rows).
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from .energy import keypoint_linearisation, person_dof_terms
+from .energy import contact_height, contact_weight, keypoint_linearisation, lowest_contact, person_dof_terms
 from .jacobian import keypoint_rows
 from .lm import DAMPING_ABS, lm_evaluate, lm_finish
 from .projection import keypoint_world, project_jacobian_u, project_jacobian_v
@@ -30,21 +31,25 @@ BLOCK = 64
 
 
 @wp.kernel
-def evaluate_kernel(it: int, iterations: int, lm_lambda: float, w_limit: float, w_pose: float, model: ModelArrays,
-                    inputs_in: PersonInputs, dof_out: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch,
-                    kp_px_out: wp.array2d(dtype=wp.vec2), energy_out: wp.array(dtype=float)):  # fmt: skip
+def evaluate_kernel(it: int, iterations: int, lm_lambda: float, w_limit: float, w_pose: float, w_floor: float,
+                    w_contact: float, model: ModelArrays, inputs_in: PersonInputs, dof_out: wp.array2d(dtype=float),
+                    kin_out: Kinematics, sc: LMScratch, kp_px_out: wp.array2d(dtype=wp.vec2),
+                    energy_out: wp.array(dtype=float)):  # fmt: skip
     p = wp.tid()
     if inputs_in.active[p] == 0:
         return
-    lm_evaluate(p, it, iterations, 1, lm_lambda, w_limit, w_pose, model, inputs_in, dof_out, kin_out, sc)
+    lm_evaluate(p, it, iterations, 1, lm_lambda, w_limit, w_pose, w_floor, w_contact, model, inputs_in, dof_out,
+                kin_out, sc)  # fmt: skip
     if it == iterations:
         lm_finish(p, model, inputs_in, dof_out, kin_out, sc, kp_px_out, energy_out)
 
 
 @wp.kernel
-def weighted_rows_kernel(w_limit: float, w_pose: float, model: ModelArrays, inputs_in: PersonInputs,
-                         dof_in: wp.array2d(dtype=float), kin_in: Kinematics, sc: LMScratch):  # fmt: skip
-    # Threads (p, t): t < K fills keypoint t's two weighted rows, t ≥ K the DOF terms of DOF t − K.
+def weighted_rows_kernel(w_limit: float, w_pose: float, w_floor: float, w_contact: float, model: ModelArrays,
+                         inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float), kin_in: Kinematics,
+                         sc: LMScratch):  # fmt: skip
+    # Threads (p, t): t < K fills keypoint t's two weighted rows (and a foot's floor row), t ≥ K the DOF terms of
+    # DOF t − K.
     p, t = wp.tid()
     if inputs_in.active[p] == 0 or sc.accept[p] == 0:
         return
@@ -60,10 +65,21 @@ def weighted_rows_kernel(w_limit: float, w_pose: float, model: ModelArrays, inpu
     sq = wp.sqrt(lin[2])
     sc.rw[p, 2 * t] = sq * lin[0]
     sc.rw[p, 2 * t + 1] = sq * lin[1]
-    # A missing keypoint (ω = 0) writes zero rows.
+    # A missing keypoint (ω = 0) writes zero rows; so does a foot whose floor term is inactive.
+    row_f = model.kp_contact_row[t]
+    jf = wp.vec3(0.0)
+    if row_f >= 0:
+        lowest = lowest_contact(p, model, inputs_in, kin_in)
+        h = contact_height(p, t, x, inputs_in)
+        sf = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+        if lowest >= 0:
+            sf = wp.sqrt(contact_weight(h, t == lowest, w_floor, w_contact))
+        f = inputs_in.floor[p]
+        jf = wp.vec3(f[0], f[1], f[2]) * sf
+        sc.rw[p, row_f] = sf * h
     cam = inputs_in.camera[p]
-    keypoint_rows(p, t, x, project_jacobian_u(x, cam) * sq, project_jacobian_v(x, cam) * sq, model, dof_in, kin_in,
-                  sc.jw)  # fmt: skip
+    keypoint_rows(p, t, x, project_jacobian_u(x, cam) * sq, project_jacobian_v(x, cam) * sq, jf, row_f, model,
+                  dof_in, kin_in, sc.jw)  # fmt: skip
 
 
 @wp.func

@@ -46,6 +46,8 @@ class ModelArrays:
     E_P = Σ_d prior_d·θ_d² [1/rad²], [D]. kp_joint: joint carrying each keypoint, [K] int. kp_chain_dof: the DOFs
     that move each keypoint, from its joint up to the root (rotations/translations of a joint, then its bone's
     scale), -1 after the end, [K, C] int. kp_chain_joint: the joint of each chain entry, [K, C] int.
+    kp_contact_row: for the keypoints that touch the floor when the object stands (feet), their row in the tiled
+    solver's residual stack (2K, 2K + 1, ...), -1 for the others, [K] int.
     """
 
     joint_parent: wp.array(dtype=int)
@@ -61,6 +63,7 @@ class ModelArrays:
     kp_joint: wp.array(dtype=int)
     kp_chain_dof: wp.array2d(dtype=int)
     kp_chain_joint: wp.array2d(dtype=int)
+    kp_contact_row: wp.array(dtype=int)
 
 
 @wp.struct
@@ -73,7 +76,9 @@ class PersonInputs:
     untouched, [P] int. obs_px: observed (undistorted) keypoints [px], [P, K] vec2. obs_w: keypoint confidences,
     0 for missing, [P, K]. sigma: width of the Gaussian fit term [px], [P]. sigma_start: σ at the first solver
     iteration (annealed to ``sigma``) [px], [P]. smooth_w: weight of the smoothness term (0 without history), [P].
-    dof_pred: the motion prediction θ̂ of the pose [m, rad], [P, D].
+    dof_pred: the motion prediction θ̂ of the pose [m, rad], [P, D]. floor: the floor plane in the camera frame,
+    (n, c) with n the unit up vector: a point x is n·x + c [m] above the floor; all zero where no floor is known,
+    [P] vec4. kp_floor: each contact keypoint's height above the floor when standing [m], [P, K].
     """
 
     bone_offset: wp.array2d(dtype=wp.vec3)
@@ -87,6 +92,8 @@ class PersonInputs:
     sigma_start: wp.array(dtype=float)
     smooth_w: wp.array(dtype=float)
     dof_pred: wp.array2d(dtype=float)
+    floor: wp.array(dtype=wp.vec4)
+    kp_floor: wp.array2d(dtype=float)
 
 
 @wp.struct
@@ -157,6 +164,8 @@ class Model:
     keypoint_count: int
     chain_length: int
     """C: the most DOFs that move one keypoint."""
+    contact_count: int = 0
+    """Keypoints that touch the floor when standing."""
 
     @property
     def device(self):
@@ -218,6 +227,9 @@ class SolveParams:
         w_pose: weight w_P of the pose prior E_P (not in the paper; 0 reproduces Eq. 1).
         lm_lambda: initial Levenberg–Marquardt damping (relative to the diagonal).
         step: gradient-ascent step, a fraction of the Jacobi-preconditioned Newton step.
+        w_floor: weight of the floor-penetration term E_F = Σ_feet min(0, h)² [1/m²] (h: height above standing).
+        w_contact: weight of the floor-contact term E_C = h_low² [1/m²]: the lowest foot point of a person stays on
+            the floor (it pins the body's distance along the viewing ray); neither is in the paper.
     """
 
     method: str = "lm"
@@ -226,6 +238,8 @@ class SolveParams:
     w_pose: float = 0.0
     lm_lambda: float = 1.0e-2
     step: float = 0.5
+    w_floor: float = 0.0
+    w_contact: float = 0.0
 
     def __post_init__(self) -> None:
         if self.method not in ("lm", "gradient"):
@@ -278,9 +292,11 @@ def make_model(
     *,
     dof_prior: np.ndarray | None = None,
     joint_scale_dof: np.ndarray | None = None,
+    kp_contact: np.ndarray | None = None,
     device: wp.context.Devicelike = None,
 ) -> Model:
-    """Build a Model on ``device`` from NumPy arrays (shapes as in :class:`ModelArrays`)."""
+    """Build a Model on ``device`` from NumPy arrays (shapes as in :class:`ModelArrays`; ``kp_contact``: which
+    keypoints touch the floor when standing, [K] bool)."""
     parent = np.asarray(joint_parent, dtype=np.int32)
     if parent.ndim != 1 or parent[0] != -1 or np.any(parent[1:] >= np.arange(1, len(parent))):
         raise ValueError("joint_parent must be 1-D, topological, with parent[0] == -1")
@@ -311,7 +327,9 @@ def make_model(
     m.kp_joint = arr(kpj, wp.int32)
     m.kp_chain_dof = arr(chain_dof, wp.int32)
     m.kp_chain_joint = arr(chain_joint, wp.int32)
-    return Model(m, len(parent), D, len(kpj), chain_dof.shape[1])
+    contact = np.zeros(len(kpj), bool) if kp_contact is None else np.asarray(kp_contact, bool)
+    m.kp_contact_row = arr(np.where(contact, 2 * len(kpj) + np.cumsum(contact) - 1, -1), wp.int32)
+    return Model(m, len(parent), D, len(kpj), chain_dof.shape[1], int(contact.sum()))
 
 
 def make_data(model: Model, person_capacity: int, device: wp.context.Devicelike = None) -> Data:
@@ -333,6 +351,8 @@ def make_data(model: Model, person_capacity: int, device: wp.context.Devicelike 
     inp.sigma_start = wp.full(P, 10.0, dtype=wp.float32, device=device)
     inp.smooth_w = z(P, wp.float32)
     inp.dof_pred = z((P, D), wp.float32)
+    inp.floor = z(P, wp.vec4)
+    inp.kp_floor = z((P, K), wp.float32)
     kin = Kinematics()
     kin.joint_pos = z((P, J), wp.vec3)
     kin.joint_rot = z((P, J), wp.quat)

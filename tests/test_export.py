@@ -51,7 +51,9 @@ def test_export_joints_are_the_tracked_joints(tracked):
         joints, _ = rec.skeleton_pose(track)
         online = np.asarray(track.joints_cam)
         settled = np.asarray(track.frames) - track.frames[0] >= TrackerConfig().size_frames
-        np.testing.assert_allclose(joints[settled], online[settled], atol=1e-4)
+        # Exports use the final segment lengths; online they still settle slowly after the height has (the floor
+        # contact term moves them by up to 0.2 mm here).
+        np.testing.assert_allclose(joints[settled], online[settled], atol=2e-4)
         np.testing.assert_allclose(joints[:, 0], online[:, 0], atol=1e-5)  # the root is never changed
 
 

@@ -68,7 +68,9 @@ def test_projection_matches_opencv():
 
 
 IMPLEMENTATIONS = ("thread", "tiled")
-W_LIMIT, W_POSE = 0.3, 0.7
+W_LIMIT, W_POSE, W_FLOOR, W_CONTACT = 0.3, 0.7, 400.0, 30.0
+UP = np.array([0.0, -1.0, 0.0])  # the floor's up: camera −y
+FOOT_HEIGHT = 0.05  # [m] above the floor when standing
 
 
 def _energy_problem(seed=1):
@@ -88,11 +90,22 @@ def _energy_problem(seed=1):
     dof[:, 8] = skel.dof_lower[8] - 0.1
     data.dof.assign(dof)
     data.inputs.smooth_w.fill_(0.5)
+    # A floor through each person's feet, some of them below it: every floor term is active.
+    contact = model.arrays.kp_contact_row.numpy() >= 0
+    inp = data.inputs
+    floors = []
+    for p in range(3):
+        x = ref.keypoints(skel, "body25", dof[p], inp.bone_offset.numpy()[p], inp.kp_offset.numpy()[p],
+                          inp.root_base.numpy()[p])[contact]  # fmt: skip
+        floors.append(np.append(UP, FOOT_HEIGHT - np.median(x @ UP)))
+    inp.floor.assign(np.array(floors, np.float32))
+    inp.kp_floor.assign(np.tile(np.where(contact, FOOT_HEIGHT, 0.0), (3, 1)).astype(np.float32))
     return skel, model, data
 
 
 class Float64Cost:
-    """The cost F = Σ w(1 − exp(−r²/σ²)) + w_L·E_L + w_A·E_A + w_P·E_P of one person, in float64 NumPy."""
+    """The cost F = Σ w(1 − exp(−r²/σ²)) + w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C of one person, in
+    float64 NumPy."""
 
     def __init__(self, skel, model, data, p):
         a = {k: v.numpy().astype(np.float64) for k, v in data.arrays().items()}
@@ -104,9 +117,22 @@ class Float64Cost:
         self.lo, self.hi = m.dof_lower.numpy().astype(np.float64), m.dof_upper.numpy().astype(np.float64)
         self.smooth, self.prior = m.dof_smooth.numpy().astype(np.float64), m.dof_prior.numpy().astype(np.float64)
         self.dof = a["dof"][p]
+        self.contact = np.nonzero(m.kp_contact_row.numpy() >= 0)[0]
+        self.floor, self.foot_height = a["inputs.floor"][p], a["inputs.kp_floor"][p][self.contact]
+        assert len(self.contact) >= 2
 
     def residuals(self, dof):
         return _np_keypoints_px(self.skel, "body25", dof, *self.geom) - self.obs
+
+    def foot_heights(self, dof):
+        """Each foot keypoint's height above the floor less its standing height [m]."""
+        x = ref.keypoints(self.skel, "body25", dof, *self.geom)[self.contact]
+        return x @ self.floor[:3] + self.floor[3] - self.foot_height
+
+    def foot_weights(self, h):
+        w = W_FLOOR * (h < 0)
+        w[np.argmin(h)] += W_CONTACT
+        return w
 
     def dof_terms(self, dof):
         v = np.maximum(dof - self.hi, 0) + np.minimum(dof - self.lo, 0)
@@ -114,29 +140,36 @@ class Float64Cost:
 
     def __call__(self, dof):
         r2 = np.sum(self.residuals(dof) ** 2, axis=1)
-        return np.sum(self.w * (1 - np.exp(-r2 / self.sigma**2))) + np.sum(self.dof_terms(dof))
+        h = self.foot_heights(dof)
+        floor = np.sum(self.foot_weights(h) * h * h)
+        return np.sum(self.w * (1 - np.exp(-r2 / self.sigma**2))) + np.sum(self.dof_terms(dof)) + floor
 
     def gauss_newton(self):
         """(½∇F by central differences, H = Σ ω JᵀJ + the DOF terms' ½ second derivatives) at the pose."""
         D = len(self.dof)
         half_grad, jac = np.zeros(D), np.zeros((2 * len(self.w), D))
+        foot_jac = np.zeros((len(self.contact), D))
         for d in range(D):
             dp, dm = self.dof.copy(), self.dof.copy()
             dp[d] += FD_EPS
             dm[d] -= FD_EPS
             half_grad[d] = (self(dp) - self(dm)) / (4 * FD_EPS)
             jac[:, d] = ((self.residuals(dp) - self.residuals(dm)) / (2 * FD_EPS)).reshape(-1)
+            foot_jac[:, d] = (self.foot_heights(dp) - self.foot_heights(dm)) / (2 * FD_EPS)
         r2 = np.sum(self.residuals(self.dof) ** 2, axis=1)
         omega = np.repeat(self.w / self.sigma**2 * np.exp(-r2 / self.sigma**2), 2)
         v = np.maximum(self.dof - self.hi, 0) + np.minimum(self.dof - self.lo, 0)
         diag = self.sw * self.smooth + W_POSE * self.prior + W_LIMIT * (v != 0)
-        return half_grad, jac.T @ (omega[:, None] * jac) + np.diag(diag)
+        h = self.foot_heights(self.dof)
+        assert (h < 0).any() and (h > 0).any()  # penetration and contact both active
+        floor = foot_jac.T @ (self.foot_weights(h)[:, None] * foot_jac)
+        return half_grad, jac.T @ (omega[:, None] * jac) + np.diag(diag) + floor
 
 
 def test_energy_is_the_cost_the_solvers_minimise():
     """energy() equals Σw − F of an independent float64 implementation of every term."""
     skel, model, data = _energy_problem()
-    energy(model, data, SolveParams(w_limit=W_LIMIT, w_pose=W_POSE))
+    energy(model, data, SolveParams(w_limit=W_LIMIT, w_pose=W_POSE, w_floor=W_FLOOR, w_contact=W_CONTACT))
     for p in range(3):
         cost = Float64Cost(skel, model, data, p)
         assert cost(cost.dof) > 1.0  # every term contributes
@@ -148,7 +181,7 @@ def test_solver_linearisation_matches_finite_differences(implementation):
     """The gradient and Gauss–Newton matrix that each solver implementation builds are those of the float64 cost
     (central differences): the energy the solvers actually minimise, on both paths."""
     skel, model, data = _energy_problem()
-    params = SolveParams(w_limit=W_LIMIT, w_pose=W_POSE)
+    params = SolveParams(w_limit=W_LIMIT, w_pose=W_POSE, w_floor=W_FLOOR, w_contact=W_CONTACT)
     scratch = make_scratch(model, 3, "cpu", implementation)
     linearize(model, data, params, scratch)
     D = model.dof_count

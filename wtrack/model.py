@@ -49,8 +49,15 @@ def build_model(
         skeleton.site_joint[sites],
         dof_prior=prior,
         joint_scale_dof=skeleton.joint_scale_dof,
+        kp_contact=contact_keypoints(skeleton, layout),
         device=device,
     )
+
+
+def contact_keypoints(skeleton: Skeleton, layout: str) -> np.ndarray:
+    """Which keypoints of ``layout`` touch the floor when standing (the skeleton's ``init.ground`` role), [K]."""
+    ground = set(skeleton.init.get("ground", []))
+    return np.array([name in ground for name in skeleton.layouts[layout]], dtype=bool)
 
 
 def model_for_config(skeleton: Skeleton, layout: str, config, device: wp.context.Devicelike = None) -> Model:

@@ -29,6 +29,7 @@ class Slots:
         base: body → camera rotation of the rest pose (x, y, z, w), [capacity, 4].
         bone: personalised bone offsets [m], [capacity, J, 3].
         kpoff: personalised keypoint offsets [m], [capacity, K, 3].
+        kp_floor: each foot keypoint's height above the floor when standing [m] (0 for the others), [capacity, K].
     """
 
     id: np.ndarray
@@ -43,6 +44,7 @@ class Slots:
     base: np.ndarray
     bone: np.ndarray
     kpoff: np.ndarray
+    kp_floor: np.ndarray
     size_samples: list[list[float]] = field(default_factory=list)
 
     @classmethod
@@ -62,6 +64,7 @@ class Slots:
             base=np.tile(IDENTITY_QUAT, (n, 1)),
             bone=np.zeros((n, joint_count, 3)),
             kpoff=np.zeros((n, keypoint_count, 3)),
+            kp_floor=np.zeros((n, keypoint_count)),
             size_samples=[[] for _ in range(n)],
         )
 

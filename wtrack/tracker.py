@@ -30,7 +30,7 @@ from .camera import Camera
 from .config import TrackerConfig
 from .kernels import Data, DofKind, SolveParams, make_data
 from .launch import Launcher, Transfer
-from .model import model_for_config, person_offsets
+from .model import contact_keypoints, model_for_config, person_offsets
 from .placement import facing_bases, root_from_torso
 from .roles import LayoutRoles, group_mean
 from .sizing import size_from_ground
@@ -141,7 +141,10 @@ class Tracker:
             w_pose=1.0,  # the pose-prior weights are folded into the model's dof_prior
             lm_lambda=c.lm_lambda,
             step=c.gradient_step,
+            w_floor=c.w_floor,
+            w_contact=c.w_contact,
         )
+        self._contact = contact_keypoints(self.skeleton, layout)
         self._scale_dofs = self.skeleton.dof_kind == DofKind.SCALE
         self.transfer = Transfer()
         self._shared = shared_data is not None
@@ -370,13 +373,23 @@ class Tracker:
         return sl.hist1 + vel * decay[:, None]
 
     def _upload_geometry(self) -> None:
-        """Per-person skeletons change only at a spawn or a size refinement: upload them only then."""
+        """Per-person skeletons change only at a spawn or a size refinement, the floor only with the camera: upload
+        them only then."""
         if self._geometry_dirty:
             inp, sl = self.data.inputs, self.slots
             self.transfer.put(inp.bone_offset, sl.bone.astype(np.float32))
             self.transfer.put(inp.kp_offset, sl.kpoff.astype(np.float32))
             self.transfer.put(inp.root_base, sl.base.astype(np.float32))
+            self.transfer.put(inp.kp_floor, sl.kp_floor.astype(np.float32))
+            self.transfer.put(inp.floor, np.tile(self._floor_plane(), (self.capacity, 1)).astype(np.float32))
             self._geometry_dirty = False
+
+    def _floor_plane(self) -> np.ndarray:
+        """(n, c) of the floor in the camera frame (n·x + c is the height above it [m]); zeros without extrinsics."""
+        if not self.camera.has_extrinsics:
+            return np.zeros(4)
+        n = self.camera.R[:, 2]
+        return np.append(n, -n @ self.camera.t)
 
     # ---- spawning and sizing ---------------------------------------------------------------------------------
     def _spawn(self, cand: Candidates, unmatched: list[int]) -> list[tuple[int, int]]:
@@ -448,6 +461,7 @@ class Tracker:
         self.slots.size[s] = size
         self.slots.bone[s] = bones
         self.slots.kpoff[s] = kps
+        self.slots.kp_floor[s] = np.where(self._contact, self.roles.rest_height * size, 0.0)
 
     def _refine_sizes(self, cand: Candidates, matches: np.ndarray) -> None:
         """Median of the ground-plane size over a track's first ``size_frames`` frames (paper §4.1, made robust)."""
@@ -495,6 +509,7 @@ class Tracker:
         cam = est.camera(self.calibration.base)
         focal_changed = cam.fx != self.camera.fx or cam.fy != self.camera.fy
         self.camera = cam
+        self._geometry_dirty = True  # the floor plane
         if focal_changed:
             self.data.inputs.camera.assign(np.tile(cam.intrinsics.astype(np.float32), (self.capacity, 1)))
         if not moved:

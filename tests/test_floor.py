@@ -1,0 +1,48 @@
+"""Floor terms of the energy: feet stay out of the floor and on it, which pins people's distance."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wtrack import Tracker, TrackerConfig
+from wtrack.synth import PersonSpec, make_scene
+
+FLOOR_TOL_M = 0.03
+NOISE_PX = 4.0
+
+
+def _track(cfg, scene):
+    """Per frame (after the first five): the tracked lowest foot point's height against the truth's [m], and the
+    tracked root's depth [m]."""
+    tr = Tracker(scene.camera, cfg, layout="body25")
+    skel = tr.skeleton
+    feet = [skel.joint_index(n) for n in ("l_ankle", "r_ankle", "l_toe_end", "r_toe_end")]
+    low, depth = [], []
+    for f, det in enumerate(scene.frames):
+        (s,) = tr.update(det)
+        truth = scene.camera.cam_to_world(scene.truth_joints[f][0])
+        low.append(s.joints_world[feet, 2].min() - truth[feet, 2].min())
+        depth.append(s.joints_cam[0, 2])
+    return np.array(low[5:]), np.array(depth[5:])
+
+
+def test_floor_contact_keeps_a_standing_person_on_the_floor_and_in_place():
+    """A person standing still, seen with noisy keypoints: with the floor terms the lowest foot stays at the floor
+    more often (within 3 cm of the truth in 80% of frames, more than without them; the synthetic person stands
+    1.7 cm into the floor) and the distance along the viewing ray jitters at most 0.7 times as much."""
+    scene = make_scene([PersonSpec(1.75, (0.8, 6.0), (0.8, 6.0), motion="stand", facing=-2.0)], 90, layout="body25",
+                       noise_px=NOISE_PX, seed=5)  # fmt: skip
+    low, depth = _track(TrackerConfig(), scene)
+    low_off, depth_off = _track(TrackerConfig(w_floor=0.0, w_contact=0.0), scene)
+    on_floor = np.mean(np.abs(low) < FLOOR_TOL_M)
+    assert on_floor >= 0.8 and on_floor > np.mean(np.abs(low_off) < FLOOR_TOL_M)
+    assert np.std(depth) < 0.7 * np.std(depth_off)
+
+
+def test_no_foot_sinks_into_the_floor():
+    """Feet pushed down by noisy detections do not go below the floor: with the penetration term, the lowest foot
+    point is never more than 3 cm under the truth's."""
+    scene = make_scene([PersonSpec(1.7, (-2.0, 5.0), (2.0, 5.5), motion="walk")], 60, layout="body25",
+                       noise_px=NOISE_PX, seed=9)  # fmt: skip
+    low, _ = _track(TrackerConfig(w_floor=2500.0), scene)
+    assert low.min() > -FLOOR_TOL_M
