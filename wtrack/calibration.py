@@ -1,22 +1,23 @@
-"""Self-calibration: the floor (camera height, pitch, roll) and, when unknown, the focal length, from the people seen.
+"""Self-calibration: the floor (camera height, pitch, roll) and, where observable, the focal length, from people.
 
 Evidence: every detection with its bottom and top ``upright`` groups visible (the skeleton file's axis groups;
-human: ankles, hips, shoulders, ears) is a sample of a person's vertical axis. For an upright person that axis is
-parallel to world up, so the plane through the camera centre and the axis points contains the up direction u
-(camera frame): u is the
-direction most nearly inside all those planes (the smallest eigenvector of Σ w·n·nᵀ of their normals), found by
-iteratively reweighted least squares so that people who sit, bend or are cut off weigh little.
+human: ankles, hips, shoulders, ears) is a sample of a person's vertical axis. Two cues give world up u in the
+camera frame:
 
-With u known, each sample's stature relative to the camera height follows from its foot and top rays (the foot
-meets the floor u·x = −h, the top lies straight above it). One camera cannot see absolute scale: the camera height
-is fixed by the population's mean stature (the skeleton's default size, 1.70 m for the human skeleton), so the
-median person is of that height and everyone else is measured against the floor.
+* convergence — an upright person's axis is parallel to world up, so the plane through the camera centre and the
+  axis points contains u: u is the direction most nearly inside all those planes (the smallest eigenvector of
+  Σ w·n·nᵀ of their normals), by iteratively reweighted least squares so that people who sit, bend or are cut off
+  weigh little; people leaning as they walk make it noisy, and people all in one image column leave the pitch free;
+* horizon — with u known, each sample's stature relative to the camera height follows from its foot and top rays
+  (the foot meets the floor u·x = −h, the top lies straight above it). Under a wrong pitch a person's measured
+  stature drifts as they walk toward or away from the camera, and people at different distances disagree; the
+  pitch is the one without drift (within each person, and between people, combined by their variances).
 
-The focal length, when not given, is the one under which statures do not drift with distance: under a wrong focal
-length the horizon is misplaced and a person's measured height grows or shrinks as they walk away. A coarse-to-fine
-search over fields of view of 25–130° minimises that drift (a robust regression slope of relative stature on
-log-distance). It needs a camera that looks down (for a level camera the horizon sits at the principal point for any
-focal length, and heights carry no information about it) and people at several distances.
+The two pitches are combined by their variances. One camera cannot see absolute scale: the camera height is fixed
+by the population's mean stature (the skeleton's default size, 1.70 m for the human skeleton), so the median person
+is of that height and everyone else is measured against the floor. The focal length, when sought, is the one under
+which the two pitch cues agree; that rarely has a clear answer (a level camera, or people at one distance, leave it
+open) and the estimate then says so and keeps the given focal length.
 
 World frame of the estimate: Z up with the floor at z = 0, the origin on the floor below the camera, X along the
 camera's x axis projected onto the floor.
