@@ -372,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the shared/ folder holding data/mocap")  # fmt: skip
     e.add_argument("--out", default="eval_out", help="where eval.md and eval.json go")
     e.add_argument("--quick", action="store_true", help="2 scenes, 60 frames, realistic noise, 2 configurations")
-    e.add_argument("--scenes", help="comma-separated: walk,salsa,cross4,enter6,crowd8")
+    e.add_argument("--scenes", help="comma-separated: walk,salsa,cross4,enter6,crowd8,poses,hop,behind,occlude")
     e.add_argument("--noise", help="comma-separated: none,low,realistic")
     e.add_argument("--configs", help="semicolon-separated configuration names")
     e.add_argument("--frames", type=int, help="frames per scene")

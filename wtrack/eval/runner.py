@@ -124,12 +124,63 @@ def _scene_crowd8(shared, frames):
     return ps, scene_camera(2.0, 12.0)
 
 
+def _away(clip, x: float, depth: float, frames: int, toward: bool = False) -> Placement:
+    """Place a walking clip so that it walks straight away from the camera (or toward it), starting at (x, depth)."""
+    root = clip.joints[:, 0, :2]
+    n = min(clip.frames, frames)
+    travel = root[n - 1] - root[0]
+    heading = np.arctan2(travel[1], travel[0]) if np.linalg.norm(travel) > 0.2 else 0.0
+    yaw = (-np.pi / 2 if toward else np.pi / 2) - heading
+    c, s = np.cos(yaw), np.sin(yaw)
+    first = np.array([[c, -s], [s, c]]) @ root[0]
+    return Placement(clip, yaw=yaw, shift=(x - first[0], depth - first[1]))
+
+
+def _scene_poses(shared, frames):
+    """Poses far from standing: a kick, a punch and two dances (Bandai, CMU 05_06), facing different ways."""
+    ps = [
+        _static(_clip(shared, "bandai_namco_ccbync/dataset-1_kick_normal_001.bvh"), 4.5, -1.3, 0.3),
+        _static(_clip(shared, "bandai_namco_ccbync/dataset-1_punch_normal_001.bvh"), 5.0, 1.3, -2.6),
+        _static(_clip(shared, "bandai_namco_ccbync/dataset-1_dance-short_normal_001.bvh"), 6.5, 0.0, 1.2),
+        _static(_clip(shared, "cmu_TMoCo/05_06.bvh"), 7.5, 2.6, -0.7),
+    ]
+    return ps, scene_camera(1.5, 7.0)
+
+
+def _scene_hop(shared, frames):
+    """Start, hop and stop (CMU 131_03) beside a person who starts, walks and stands still (131_01)."""
+    ps = [_lateral(_clip(shared, "cmu_bvh11_subject131/scaled_131_03.bvh"), 1, 4.8, 0.0, frames),
+          _lateral(_clip(shared, "cmu_bvh11_subject131/scaled_131_01.bvh"), -1, 6.5, 0.5, frames)]  # fmt: skip
+    return ps, scene_camera(1.6, 8.0)
+
+
+def _scene_behind(shared, frames):
+    """People seen from behind and from the front: walking away from the camera, toward it, and turning."""
+    ps = [
+        _away(_clip(shared, WALKS[0]), -1.0, 3.0, frames),
+        _away(_clip(shared, WALKS[3]), 1.2, 10.0, frames, toward=True),
+        _static(_clip(shared, "bandai_namco_ccbync/dataset-2_walk-turn-left_normal_001.bvh"), 7.0, 0.0, 0.0),
+    ]
+    return ps, scene_camera(1.7, 9.0)
+
+
+def _scene_occlude(shared, frames):
+    """A person walking behind another who kicks in place: the far one is hidden for part of the crossing."""
+    ps = [_static(_clip(shared, "bandai_namco_ccbync/dataset-1_kick_normal_001.bvh"), 4.0, 0.0, 0.5),
+          _lateral(_clip(shared, WALKS[2]), 1, 6.5, 0.0, frames)]  # fmt: skip
+    return ps, scene_camera(1.6, 8.0)
+
+
 SCENES = {
     "walk": SceneSpec("walk", "one person walking across (Bandai walk)", 240, _scene_walk),
     "salsa": SceneSpec("salsa", "the two-person CMU salsa couple 60_01/61_01", 300, _scene_salsa),
     "cross4": SceneSpec("cross4", "4 people crossing in front of each other, lens distortion", 200, _scene_cross4),
     "enter6": SceneSpec("enter6", "6 people entering and leaving at different times", 300, _scene_enter6),
     "crowd8": SceneSpec("crowd8", "8 people: dance, kick, punch, walks", 240, _scene_crowd8),
+    "poses": SceneSpec("poses", "4 people far from standing: kick, punch, two dances", 240, _scene_poses),
+    "hop": SceneSpec("hop", "a hop and a start-walk-stop with standing still (CMU 131)", 240, _scene_hop),
+    "behind": SceneSpec("behind", "walking away from the camera, toward it, and turning", 240, _scene_behind),
+    "occlude": SceneSpec("occlude", "a walker hidden behind a kicking person while passing", 240, _scene_occlude),
 }
 
 
