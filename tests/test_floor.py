@@ -32,8 +32,9 @@ def test_floor_contact_keeps_a_standing_person_on_the_floor_and_in_place():
     1.7 cm into the floor) and the distance along the viewing ray jitters at most 0.7 times as much."""
     scene = make_scene([PersonSpec(1.75, (0.8, 6.0), (0.8, 6.0), motion="stand", facing=-2.0)], 90, layout="body25",
                        noise_px=NOISE_PX, seed=5)  # fmt: skip
-    low, depth = _track(TrackerConfig(), scene)
-    low_off, depth_off = _track(TrackerConfig(w_floor=0.0, w_contact=0.0), scene)
+    # The undamped (paper's) motion prediction, whose drift along the viewing ray the floor terms must pin.
+    low, depth = _track(TrackerConfig(velocity_damping=1.0), scene)
+    low_off, depth_off = _track(TrackerConfig(velocity_damping=1.0, w_floor=0.0, w_contact=0.0), scene)
     on_floor = np.mean(np.abs(low) < FLOOR_TOL_M)
     assert on_floor >= 0.8 and on_floor > np.mean(np.abs(low_off) < FLOOR_TOL_M)
     assert np.std(depth) < 0.7 * np.std(depth_off)
