@@ -305,3 +305,65 @@ def test_blender_imports_one_armature_per_person(tracked, tmp_path):
                 np.testing.assert_allclose(np.array(arm.matrix_world @ pb.tail), want[child], atol=2e-3)
                 checked += 1
     assert checked >= 15
+
+
+def _with_gaps(rec):
+    """A copy of ``rec`` whose track 0 is lost (extrapolated) in frames 10-14 and from frame 45 on, plus a track 99
+    fitted in only 4 frames."""
+    import copy
+
+    out = copy.deepcopy(rec)
+    t = out.tracks[0]
+    for k, f in enumerate(t.frames):
+        if 10 <= f <= 14 or f >= 45:
+            t.status[k] = "lost"
+    short = copy.deepcopy(out.tracks[1])
+    short.id = 99
+    for name in ("frames", "dof", "joints_cam", "keypoints_2d", "status", "confidence"):
+        setattr(short, name, getattr(short, name)[:4])
+    out.tracks[99] = short
+    return out
+
+
+def test_exports_show_tracked_frames_only(tracked, tmp_path):
+    """Exports hold each track over its tracked span: USD keys it invisible while lost, BVH covers the span only,
+    JSON marks lost frames; tracks fitted in fewer than the minimum of frames are left out of all three."""
+    from pxr import Usd, UsdGeom
+
+    rec = _with_gaps(tracked[0]).for_export(min_track_frames=10)
+    assert set(rec.tracks) == {0, 1}  # the 4-frame track is gone
+    t = rec.tracks[0]
+    assert t.frames[0] == 0 and t.frames[-1] == 44  # the trailing lost frames are dropped
+    to_usd(rec, tmp_path / "gaps.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "gaps.usda"))
+    root = stage.GetPrimAtPath("/World/Person_0")
+    vis = UsdGeom.Imageable(root)
+    seen = {f: vis.ComputeVisibility(Usd.TimeCode(f)) for f in (5, 10, 14, 15, 44, 45, 50)}
+    assert seen[5] == seen[15] == seen[44] == UsdGeom.Tokens.inherited
+    assert seen[10] == seen[14] == seen[45] == seen[50] == UsdGeom.Tokens.invisible
+    paths = to_bvh(rec, tmp_path / "bvh")
+    assert sorted(p.name for p in paths) == ["person_0.bvh", "person_1.bvh"]
+    frames = int(next(line for line in paths[0].read_text().splitlines() if line.startswith("Frames:")).split()[1])
+    assert frames == 45
+    doc = json.loads(to_json(rec, tmp_path / "gaps.json").read_text())
+    status = {f["index"]: [p["status"] for p in f["persons"] if p["id"] == 0] for f in doc["frames"]}
+    assert status[12] == ["lost"] and status[20] != ["lost"] and status[50] == []
+    assert all(p["id"] != 99 for f in doc["frames"] for p in f["persons"])
+
+
+def test_cli_min_track_frames(tmp_path):
+    """``--min-track-frames`` leaves short tracks out of the outputs (and is checked)."""
+    from wtrack.cli import main
+    from wtrack.io.keypoints import write_npz
+
+    people = [PersonSpec(1.7, (-1.5, 5.0), (1.5, 5.0)), PersonSpec(1.7, (1.0, 6.0), (1.0, 6.0), motion="stand",
+                                                                   facing=-np.pi / 2, first=20, last=25)]  # fmt: skip
+    write_npz(tmp_path / "kp.npz", make_scene(people, 40, layout="body25", noise_px=1.0).frames, fps=30.0)
+    ids = {}
+    for n in (0, 10):
+        out = tmp_path / f"r{n}.json"
+        assert main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--size", "1280x720", "--min-track-frames",
+                     str(n), "--out", str(out), "--quiet"]) == 0  # fmt: skip
+        ids[n] = {t["id"] for t in json.loads(out.read_text())["tracks"]}
+    assert len(ids[0]) == 2 and len(ids[10]) == 1  # the 6-frame person is left out
+    assert main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--min-track-frames", "-1", "--quiet"]) == 2

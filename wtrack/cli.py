@@ -134,7 +134,10 @@ def cmd_track(args) -> int:
         usd=Path(args.usd) if args.usd else None,
         bvh=Path(args.bvh) if args.bvh else None,
         preview=Path(args.preview) if args.preview else None,
+        min_track_frames=args.min_track_frames,
     )
+    if args.min_track_frames < 0:
+        raise UsageError(f"--min-track-frames must be >= 0, got {args.min_track_frames}")
     if not any((outputs.json, outputs.usd, outputs.bvh, outputs.preview)):
         outputs.json = Path("wtrack_result.json")
         _warn(f"no output given: writing {outputs.json} (see --out, --usd, --bvh, --preview)")
@@ -332,6 +335,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-calibration",
         action="store_true",
         help="do not estimate the floor (and focal length) from the people seen",
+    )
+    t.add_argument(
+        "--min-track-frames",
+        type=int,
+        default=10,
+        metavar="N",
+        help="leave tracks fitted in fewer than N frames out of the JSON, USD and BVH (default 10; 0 keeps all)",
     )
     t.add_argument(
         "--estimate-focal",

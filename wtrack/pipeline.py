@@ -25,6 +25,8 @@ class Outputs:
     bvh: Path | None = None
     preview: Path | None = None
     preview_size: tuple[int, int] | None = None
+    min_track_frames: int = 0
+    """Tracks fitted in fewer frames are left out of JSON, USD and BVH (see :meth:`Recording.for_export`)."""
 
     def check(self) -> None:
         """Refuse unwritable outputs before any work is done."""
@@ -50,6 +52,8 @@ class Summary:
     fit_ms: float = 0.0
     written: list[str] = field(default_factory=list)
     interrupted: bool = False
+    exported: int | None = None
+    """Tracks in the exports (after the minimum track length), None before they are written."""
 
     def lines(self) -> list[str]:
         out = [
@@ -57,6 +61,8 @@ class Summary:
             f"persons: up to {self.max_persons} at once, {len(self.ids)} track ids"
             + (f" ({', '.join(map(str, self.ids[:20]))}{', ...' if len(self.ids) > 20 else ''})" if self.ids else ""),
         ]
+        if self.exported is not None and self.exported != len(self.ids):
+            out.append(f"exported: {self.exported} tracks ({len(self.ids) - self.exported} too short to export)")
         if self.detect_ms is not None:
             out.append(f"detection: {self.detect_ms:.1f} ms per frame")
         out.append(f"fitting: {self.fit_ms:.2f} ms per frame")
@@ -156,14 +162,17 @@ def run(
             summary.written.append(f"preview {outputs.preview}")
             preview = None
         stats = {"summary": {"frames": summary.frames, "fit_ms": summary.fit_ms, "detect_ms": summary.detect_ms}}
+        # On an input shorter than the minimum, a track seen throughout is kept.
+        shown = rec.for_export(min(outputs.min_track_frames, summary.frames))
+        summary.exported = len(shown.tracks)
         if outputs.json is not None:
-            to_json(rec, outputs.json, extra=stats)
+            to_json(shown, outputs.json, extra=stats)
             summary.written.append(f"JSON {outputs.json}")
         if outputs.usd is not None:
-            to_usd(rec, outputs.usd)
+            to_usd(shown, outputs.usd)
             summary.written.append(f"USD {outputs.usd}")
         if outputs.bvh is not None:
-            paths = to_bvh(rec, outputs.bvh)
+            paths = to_bvh(shown, outputs.bvh)
             summary.written.append(f"BVH {outputs.bvh}/ ({len(paths)} files)")
     except BaseException:
         if preview is not None:

@@ -41,6 +41,21 @@ class Track:
         """(frames [F], dof [F, D], joints_cam [F, J, 3]) as arrays."""
         return np.asarray(self.frames), np.asarray(self.dof), np.asarray(self.joints_cam)
 
+    @property
+    def tracked(self) -> np.ndarray:
+        """Per frame, whether the track was fitted to a detection (not extrapolated while lost), [F] bool."""
+        return np.array([st != "lost" for st in self.status], dtype=bool)
+
+    def trimmed(self) -> Track | None:
+        """This track over its tracked span: the extrapolated frames before its first and after its last fitted
+        frame dropped (lost frames in between stay, marked lost). None when it was never fitted."""
+        hit = np.nonzero(self.tracked)[0]
+        if len(hit) == 0:
+            return None
+        a, b = int(hit[0]), int(hit[-1]) + 1
+        return Track(self.id, self.size, self.root_base, self.frames[a:b], self.dof[a:b], self.joints_cam[a:b],
+                     self.keypoints_2d[a:b], self.status[a:b], self.confidence[a:b])  # fmt: skip
+
 
 class Recording:
     """Collects ``Tracker.update()`` results frame by frame.
@@ -75,6 +90,17 @@ class Recording:
             t.keypoints_2d.append(np.asarray(s.keypoints_2d, dtype=np.float64))
             t.status.append(s.status.value)
             t.confidence.append(float(s.confidence))
+
+    def for_export(self, min_track_frames: int = 0) -> Recording:
+        """The recording as exports show it: every track over its tracked span (:meth:`Track.trimmed`), tracks with
+        fewer than ``min_track_frames`` fitted frames left out (brief false detections, ghosts)."""
+        out = Recording(self.skeleton, self.camera, self.fps, self.layout)
+        out.frame_indices = list(self.frame_indices)
+        for tid, t in self.tracks.items():
+            kept = t.trimmed()
+            if kept is not None and int(kept.tracked.sum()) >= min_track_frames:
+                out.tracks[tid] = kept
+        return out
 
     @property
     def frame_range(self) -> tuple[int, int]:

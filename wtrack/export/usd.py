@@ -116,7 +116,8 @@ def to_usd(recording: Recording, path: str | Path, *, camera: bool = True) -> Pa
 
     Per track: ``/World/Person_<id>`` (SkelRoot) holding ``Skeleton`` (joints, bind and rest transforms of the
     personalised skeleton) with its bound ``Animation`` (translations float3[], rotations quatf[], scales half3[],
-    time-sampled at the frames where the track is alive; the SkelRoot is invisible outside them). Plus
+    time-sampled at the frames where the track is alive; the SkelRoot is invisible outside them and while the track
+    is lost, i.e. extrapolated without a detection). Plus
     ``/World/Camera`` matching the intrinsics and extrinsics.
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
@@ -178,7 +179,12 @@ def to_usd(recording: Recording, path: str | Path, *, camera: bool = True) -> Pa
             f0, f1 = int(frames[0]), int(frames[-1])
             if f0 > first:
                 vis.Set(UsdGeom.Tokens.invisible, Usd.TimeCode(f0 - 1))
-            vis.Set(UsdGeom.Tokens.inherited, Usd.TimeCode(f0))
+            # Visible while fitted, invisible while lost (extrapolated): no invented motion is shown.
+            tracked = track.tracked
+            for k, f in enumerate(frames):
+                if k == 0 or tracked[k] != tracked[k - 1]:
+                    token = UsdGeom.Tokens.inherited if tracked[k] else UsdGeom.Tokens.invisible
+                    vis.Set(token, Usd.TimeCode(float(f)))
             if f1 < last:
                 vis.Set(UsdGeom.Tokens.invisible, Usd.TimeCode(f1 + 1))
             root.GetPrim().CreateAttribute("wtrack:frameRange", Sdf.ValueTypeNames.Int2, custom=True).Set(
