@@ -220,9 +220,13 @@ def cmd_track(args) -> int:
         _save_camera(tracker.camera, Path(args.save_camera))
         print(f"wrote camera {args.save_camera}")
     if summary.interrupted:
-        print(f"stopped by the user after {summary.frames} frames; outputs hold those frames", file=sys.stderr)
+        import signal
+
+        signum = summary.signal or signal.SIGINT
+        name = "the user" if signum == signal.SIGINT else signal.Signals(signum).name
+        print(f"stopped by {name} after {summary.frames} frames; outputs hold those frames", file=sys.stderr)
         webcam = args.input is not None and str(args.input).isdigit()
-        return 0 if webcam else EXIT_INTERRUPTED
+        return 0 if webcam and signum == signal.SIGINT else 128 + int(signum)
     return 0
 
 

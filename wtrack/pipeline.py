@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -52,6 +55,8 @@ class Summary:
     fit_ms: float = 0.0
     written: list[str] = field(default_factory=list)
     interrupted: bool = False
+    signal: int | None = None
+    """The signal (SIGINT or SIGTERM) that stopped the run, if one did."""
     exported: int | None = None
     """Tracks in the exports (after the minimum track length), None before they are written."""
 
@@ -103,6 +108,72 @@ class Progress:
             sys.stderr.write("\n")
 
 
+class Stop(KeyboardInterrupt):
+    """SIGINT or SIGTERM while tracking: stop reading frames, then write what was tracked."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class StopSignals:
+    """While tracking: SIGINT and SIGTERM (``timeout``, ``docker stop``) stop the run by raising :class:`Stop` —
+    at once while waiting for a frame or fitting it, after the recording step when they arrive inside
+    :meth:`recording` (so a frame is recorded whole or not at all). Only in the main thread (elsewhere signals
+    cannot be caught)."""
+
+    def __init__(self) -> None:
+        self._critical = False
+        self._pending: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+    def _handler(self, signum, _frame) -> None:
+        if self._critical:
+            self._pending = signum
+        else:
+            raise Stop(signum)
+
+    @contextlib.contextmanager
+    def recording(self):
+        self._critical = True
+        try:
+            yield
+        finally:
+            self._critical = False
+        if self._pending is not None:
+            raise Stop(self._pending)
+
+
+@contextlib.contextmanager
+def deferred_signals(seen: list[int] | None = None):
+    """While writing outputs: SIGINT and SIGTERM are recorded in ``seen`` but wait until the block ends, so a second
+    Ctrl-C during the export does not leave half a set of outputs (SIGKILL still can)."""
+    seen = [] if seen is None else seen
+    if threading.current_thread() is not threading.main_thread():
+        yield seen
+        return
+
+    def handler(signum, _frame):
+        seen.append(signum)
+        print(f"wtrack: {signal.Signals(signum).name}: finishing the outputs first", file=sys.stderr)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield seen
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def run(
     tracker: Tracker,
     frames: Iterable[tuple[Detections, np.ndarray | None, float | None]],
@@ -119,7 +190,8 @@ def run(
         frames: yields (detections with ``index``, the BGR image or None, detection ms or None).
         on_frame: optional callback(detections, states) per frame (the demo scores itself with it).
     Returns:
-        the summary and the recording. Ctrl-C stops reading; what was tracked so far is still written.
+        the summary and the recording. Ctrl-C or SIGTERM stops reading; what was tracked so far is still written,
+        completely (signals during the writing wait for it); ``summary.signal`` tells which stopped the run.
     """
     outputs.check()
     rec = Recording.for_tracker(tracker, fps)
@@ -134,46 +206,52 @@ def run(
     ids: set[int] = set()
     try:
         try:
-            for n, (det, image, d_ms) in enumerate(_frames(frames)):
-                t = time.perf_counter()
-                states = tracker.update(det)
-                fit_ms.append((time.perf_counter() - t) * 1e3)
-                if d_ms is not None:
-                    det_ms.append(d_ms)
-                rec.add(det.index if det.index is not None else n, states)
-                if preview is not None:
-                    preview.write(image, states)
-                if on_frame is not None:
-                    on_frame(det, states)
-                ids.update(s.id for s in states)
-                summary.max_persons = max(summary.max_persons, sum(s.status.value != "lost" for s in states))
-                summary.frames = n + 1
-                bar.update(n + 1, len(states))
-        except KeyboardInterrupt:
+            with StopSignals() as stop:
+                for n, (det, image, d_ms) in enumerate(_frames(frames)):
+                    t = time.perf_counter()
+                    states = tracker.update(det)
+                    fit_ms.append((time.perf_counter() - t) * 1e3)
+                    if d_ms is not None:
+                        det_ms.append(d_ms)
+                    with stop.recording():
+                        rec.add(det.index if det.index is not None else n, states)
+                        summary.frames = n + 1
+                    if preview is not None:
+                        preview.write(image, states)
+                    if on_frame is not None:
+                        on_frame(det, states)
+                    ids.update(s.id for s in states)
+                    summary.max_persons = max(summary.max_persons, sum(s.status.value != "lost" for s in states))
+                    bar.update(n + 1, len(states))
+        except KeyboardInterrupt as e:
             summary.interrupted = True
+            summary.signal = e.signum if isinstance(e, Stop) else signal.SIGINT
         finally:
             bar.close()
-        summary.ids = sorted(ids)
-        rec.camera = tracker.camera  # the final self-calibration, if any, for every frame (a still camera)
-        summary.fit_ms = float(np.median(fit_ms)) if fit_ms else 0.0
-        summary.detect_ms = float(np.median(det_ms)) if det_ms else None
-        if preview is not None:
-            preview.close()
-            summary.written.append(f"preview {outputs.preview}")
-            preview = None
-        stats = {"summary": {"frames": summary.frames, "fit_ms": summary.fit_ms, "detect_ms": summary.detect_ms}}
-        # On an input shorter than the minimum, a track seen throughout is kept.
-        shown = rec.for_export(min(outputs.min_track_frames, summary.frames))
-        summary.exported = len(shown.tracks)
-        if outputs.json is not None:
-            to_json(shown, outputs.json, extra=stats)
-            summary.written.append(f"JSON {outputs.json}")
-        if outputs.usd is not None:
-            to_usd(shown, outputs.usd)
-            summary.written.append(f"USD {outputs.usd}")
-        if outputs.bvh is not None:
-            paths = to_bvh(shown, outputs.bvh)
-            summary.written.append(f"BVH {outputs.bvh}/ ({len(paths)} files)")
+        with deferred_signals() as late:
+            summary.ids = sorted(ids)
+            rec.camera = tracker.camera  # the final self-calibration, if any, for every frame (a still camera)
+            summary.fit_ms = float(np.median(fit_ms)) if fit_ms else 0.0
+            summary.detect_ms = float(np.median(det_ms)) if det_ms else None
+            if preview is not None:
+                preview.close()
+                summary.written.append(f"preview {outputs.preview}")
+                preview = None
+            stats = {"summary": {"frames": summary.frames, "fit_ms": summary.fit_ms, "detect_ms": summary.detect_ms}}
+            # On an input shorter than the minimum, a track seen throughout is kept.
+            shown = rec.for_export(min(outputs.min_track_frames, summary.frames))
+            summary.exported = len(shown.tracks)
+            if outputs.json is not None:
+                to_json(shown, outputs.json, extra=stats)
+                summary.written.append(f"JSON {outputs.json}")
+            if outputs.usd is not None:
+                to_usd(shown, outputs.usd)
+                summary.written.append(f"USD {outputs.usd}")
+            if outputs.bvh is not None:
+                paths = to_bvh(shown, outputs.bvh)
+                summary.written.append(f"BVH {outputs.bvh}/ ({len(paths)} files)")
+        if late and not summary.interrupted:
+            summary.interrupted, summary.signal = True, late[0]
     except BaseException:
         if preview is not None:
             preview.abort()

@@ -1,0 +1,53 @@
+"""Interrupts: SIGINT and SIGTERM stop tracking and still write a complete, valid set of outputs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from wtrack.io.keypoints import write_npz
+from wtrack.pipeline import deferred_signals
+from wtrack.synth import PersonSpec, make_scene
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_while_tracking_writes_what_was_tracked(tmp_path, signum, code):
+    """A run stopped by SIGTERM (``timeout``, ``docker stop``) or SIGINT exits 143 / 130 with the JSON, USD and BVH
+    of the frames tracked so far, all valid, and no temporary files."""
+    people = [PersonSpec(1.7, (-2.0, 5.0), (2.0, 5.5)), PersonSpec(1.8, (2.0, 6.0), (-2.0, 6.0), phase=1.0)]
+    write_npz(tmp_path / "kp.npz", make_scene(people, 1500, layout="body25", noise_px=1.0).frames, fps=30.0)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "wtrack.cli", "track", "--keypoints", str(tmp_path / "kp.npz"), "--size", "1280x720",
+           "--out", str(out / "r.json"), "--usd", str(out / "r.usda"), "--bvh", str(out / "bvh")]  # fmt: skip
+    out.mkdir()
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    # The progress bar prints a line every 10%: signal once tracking is under way.
+    for line in proc.stderr:
+        if "tracking [" in line and "/1500 frames" in line:
+            break
+    time.sleep(0.3)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    doc = json.loads((out / "r.json").read_text())
+    assert 0 < len(doc["frames"]) < 1500
+    from pxr import Usd
+
+    assert Usd.Stage.Open(str(out / "r.usda")).GetPrimAtPath("/World/Person_0")
+    assert sorted(p.name for p in (out / "bvh").iterdir()) == ["person_0.bvh", "person_1.bvh"]
+    assert not [p for p in out.rglob("*") if p.name.startswith(".") or p.suffix == ".tmp"]
+
+
+def test_signals_during_writing_wait_for_it():
+    """Inside the export block a SIGTERM is recorded, not raised: the outputs are finished first."""
+    with deferred_signals() as seen:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)
+        finished = True
+    assert finished and seen == [signal.SIGTERM]
