@@ -290,3 +290,22 @@ def test_real_street_video_end_to_end(tmp_path):
     for f in doc["frames"]:
         for p in f["persons"]:
             assert np.all(np.isfinite(p["joints_cam"])) and 1.0 < p["joints_cam"][0][2] < 60.0
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf, 1e308])
+def test_non_finite_and_absurd_keypoints_are_missing(tmp_path, value):
+    """NaN (a missing keypoint), ±inf and 1e308 in keypoint input are treated as missing: exit 0, strict JSON (no
+    NaN or Infinity), the person still tracked by one id."""
+    scene = make_scene([PersonSpec(1.7, (-2.0, 5.0), (2.0, 5.0))], 20, layout="body25", noise_px=1.0)
+    for d in scene.frames[5:9]:
+        d.keypoints[0, 3] = value
+        d.keypoints[0, 7, 1] = value
+    write_npz(tmp_path / "kp.npz", scene.frames, fps=30.0)
+    out = tmp_path / "r.json"
+    assert main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--out", str(out), "--quiet"]) == 0
+
+    def refuse(constant):
+        raise ValueError(f"non-standard JSON constant {constant}")
+
+    doc = json.loads(out.read_text(), parse_constant=refuse)
+    assert len(doc["tracks"]) == 1 and len(doc["frames"]) == 20

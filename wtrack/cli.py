@@ -30,6 +30,8 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+MAX_PIXEL = 1.0e5
+"""Keypoint coordinates beyond this [px] are taken as garbage when guessing the frame size."""
 STANDARD_SIZES = [(640, 480), (1280, 720), (1920, 1080), (2560, 1440), (3840, 2160)]
 
 
@@ -40,9 +42,11 @@ def _guess_size(seq) -> tuple[int, int]:
     mx = np.zeros(2)
     for d in seq:
         if len(d):
-            ok = d.confidence > 0
+            # Missing keypoints may be NaN; absurd coordinates (inf, 1e308) say nothing about the frame size.
+            kp = np.asarray(d.keypoints, dtype=np.float64)
+            ok = (d.confidence > 0) & np.all(np.isfinite(kp) & (np.abs(kp) < MAX_PIXEL), axis=-1)
             if ok.any():
-                mx = np.maximum(mx, d.keypoints[ok].max(0))
+                mx = np.maximum(mx, kp[ok].max(0))
     for w, h in STANDARD_SIZES:
         if mx[0] <= w and mx[1] <= h:
             return w, h

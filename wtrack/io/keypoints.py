@@ -163,10 +163,12 @@ def write_npz(path: str | Path, frames: list[Detections], *, fps: float | None =
         conf.append(d.confidence.reshape(-1, K))
     indices = np.array([d.index if d.index is not None else n for n, d in enumerate(frames)], dtype=np.int64)
     p = Path(path)
+    with np.errstate(over="ignore"):  # coordinates beyond float32 become ±inf: missing, as on reading
+        keypoints = np.concatenate(kps).astype(np.float32)
     np.savez_compressed(
         p,
         frames=np.array(idx, dtype=np.int64),
-        keypoints=np.concatenate(kps).astype(np.float32),
+        keypoints=keypoints,
         confidence=np.concatenate(conf).astype(np.float32),
         frame_indices=indices,
         layout=np.array(layout),
