@@ -57,6 +57,7 @@ def bench_batch_solve(device: str, slots_list: list[int], repeat: int = 20) -> l
 def bench_reference(device: str, persons: int = 1024, repeat: int = 3) -> dict:
     """The same solve by the vectorised NumPy (and PyTorch, when installed) baseline, against Warp's."""
     tr, model, data = solve_problem(persons, device)
+    data.inputs.floor.zero_()  # the baseline has no floor terms: both solve the same energy
     c, skel = tr.config, tr.skeleton
     src = {k: v.numpy() for k, v in data.arrays().items()}
     m = model.arrays
