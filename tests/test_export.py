@@ -367,3 +367,21 @@ def test_cli_min_track_frames(tmp_path):
         ids[n] = {t["id"] for t in json.loads(out.read_text())["tracks"]}
     assert len(ids[0]) == 2 and len(ids[10]) == 1  # the 6-frame person is left out
     assert main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--min-track-frames", "-1", "--quiet"]) == 2
+
+
+def test_bvh_keeps_time_across_a_dormant_gap(tracked, tmp_path):
+    """A track unseen for a while (dormant, then recognised again) has no recorded frames there; its BVH still has
+    one row per input frame of its span, holding the last pose, so the motion keeps its timing."""
+    import copy
+
+    rec = copy.deepcopy(tracked[0])
+    t = rec.tracks[0]
+    keep = [k for k, f in enumerate(t.frames) if not 20 <= f < 30]
+    for name in ("frames", "dof", "joints_cam", "keypoints_2d", "status", "confidence"):
+        setattr(t, name, [getattr(t, name)[k] for k in keep])
+    (path,) = [p for p in to_bvh(rec, tmp_path / "bvh") if p.name == "person_0.bvh"]
+    lines = path.read_text().splitlines()
+    start = lines.index(next(line for line in lines if line.startswith("Frame Time:"))) + 1
+    rows = [line.split() for line in lines[start:]]
+    assert len(rows) == t.frames[-1] - t.frames[0] + 1
+    assert rows[25 - t.frames[0]] == rows[19 - t.frames[0]]  # held through the gap

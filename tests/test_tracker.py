@@ -271,3 +271,27 @@ def test_batch_equals_sequential():
             assert [s.status for s in g] == [s.status for s in w]
             for a, b in zip(g, w, strict=True):
                 np.testing.assert_allclose(a.joints_cam, b.joints_cam, atol=1e-4)
+
+
+def test_a_person_hidden_for_seconds_gets_their_id_back():
+    """A person whose detections vanish for 1.5 s (an occlusion, or leaving the view) and who reappears near where
+    they were predicted keeps their id; someone appearing elsewhere gets a new one; hidden frames are not reported."""
+    persons = [PersonSpec(1.75, (-1.5, 5.0), (1.5, 5.0), motion="walk"),
+               PersonSpec(1.60, (2.5, 8.0), (2.5, 8.0), motion="stand", facing=-np.pi / 2, first=70)]  # fmt: skip
+    scene = make_scene(persons, 110, layout="body25", noise_px=1.0, seed=4)
+    hidden = range(20, 65)  # 45 frames at 30 fps
+    tr = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    reported = []
+    for f, det in enumerate(scene.frames):
+        keep = [i for i, pid in enumerate(scene.truth_ids[f]) if not (pid == 0 and f in hidden)]
+        det = Detections(det.keypoints[keep], det.confidence[keep], det.layout, index=f)
+        reported.append({s.id: s for s in tr.update(det)})
+    first_id = next(iter(reported[10]))
+    assert all(first_id not in reported[f] for f in range(30, 65))  # dormant: not reported
+    assert first_id in reported[70] and reported[70][first_id].status == TrackStatus.TRACKED
+    assert len(reported[100]) == 2 and tr.ids_issued == 2  # the newcomer has the only new id
+    no_reid = Tracker(scene.camera, TrackerConfig(reid_frames=0), layout="body25")
+    for f, det in enumerate(scene.frames):
+        keep = [i for i, pid in enumerate(scene.truth_ids[f]) if not (pid == 0 and f in hidden)]
+        no_reid.update(Detections(det.keypoints[keep], det.confidence[keep], det.layout, index=f))
+    assert no_reid.ids_issued == 3  # without re-identification the returning person is someone new

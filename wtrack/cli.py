@@ -283,7 +283,7 @@ def cmd_batch(args) -> int:
     layout = layouts.pop()
     fps = args.fps or 30.0
     t0 = time.perf_counter()
-    cap = max(slot_bound(s.frames, cfg.max_age) for s in seqs)
+    cap = max(slot_bound(s.frames, cfg.max_age + cfg.reid_frames) for s in seqs)
     bt = BatchTracker(camera, len(seqs), cfg, capacity=cap, skeleton=args.skeleton, layout=layout, device=device)
     recs = [Recording(bt.trackers[0].skeleton, camera, fps, layout) for _ in seqs]
     frames = max(len(s) for s in seqs)
@@ -390,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the shared/ folder holding data/mocap")  # fmt: skip
     e.add_argument("--out", default="eval_out", help="where eval.md and eval.json go")
     e.add_argument("--quick", action="store_true", help="2 scenes, 60 frames, realistic noise, 2 configurations")
-    e.add_argument("--scenes", help="comma-separated: walk,salsa,cross4,enter6,crowd8,poses,hop,behind,occlude")
+    e.add_argument("--scenes", help="comma-separated: walk,salsa,cross4,enter6,crowd8,poses,hop,behind,occlude,return")
     e.add_argument("--noise", help="comma-separated: none,low,realistic")
     e.add_argument("--configs", help="semicolon-separated configuration names")
     e.add_argument("--frames", type=int, help="frames per scene")

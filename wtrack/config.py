@@ -54,7 +54,16 @@ class TrackerConfig:
     keypoint_threshold: float = 0.2
     """A keypoint counts as visible (for spawning and sizing) at or above this confidence."""
     max_age: int = 5
-    """Frames a track survives unmatched before deletion (paper: 0, delete at once)."""
+    """Frames a track stays reported (status lost, extrapolated) while unmatched (paper: 0, delete at once)."""
+    reid_frames: int = 90
+    """Frames a track that has been unmatched for longer than ``max_age`` stays dormant — neither reported nor
+    exported, predicted in 3D — so that a person who reappears after an occlusion or after leaving the view gets
+    their id back (paper: 0). The default is 3 s at 30 fps."""
+    reid_distance: float = 1.0
+    """Re-identification gate [m]: how far on the floor a reappearing person may be from where the dormant track
+    would be had it walked on (or stopped) since last seen; it widens by 2 cm per unseen frame, up to 3 m."""
+    reid_size_ratio: float = 0.1
+    """Re-identification gate on stature (camera with a floor): sizes may differ by this fraction."""
     min_track_score: float = 0.2
     """A matched candidate scoring below this counts as a miss (the paper's "very low score")."""
     gate: float = 0.5
@@ -106,6 +115,8 @@ class TrackerConfig:
             "sigma_anneal_new": self.sigma_anneal_new >= 1,
             "alpha": 0 <= self.alpha <= 1,
             "max_age": self.max_age >= 0,
+            "reid_frames": self.reid_frames >= 0,
+            "reid_distance": self.reid_distance > 0,
             "gate": self.gate > 0,
             "size_frames": self.size_frames >= 1,
             "capacity": self.capacity >= 1,
@@ -136,6 +147,7 @@ class TrackerConfig:
             velocity_damping=1.0,
             alpha=0.5,
             max_age=0,
+            reid_frames=0,
             depth_fraction=0.3,
             w_floor=0.0,
             w_contact=0.0,

@@ -30,6 +30,8 @@ class Slots:
         bone: personalised bone offsets [m], [capacity, J, 3].
         kpoff: personalised keypoint offsets [m], [capacity, K, 3].
         kp_floor: each foot keypoint's height above the floor when standing [m] (0 for the others), [capacity, K].
+        loss_root, loss_vel: the root position [m] and per-frame velocity [m] (camera frame) when the track was last
+            matched, for re-identification, [capacity, 3].
     """
 
     id: np.ndarray
@@ -45,6 +47,8 @@ class Slots:
     bone: np.ndarray
     kpoff: np.ndarray
     kp_floor: np.ndarray
+    loss_root: np.ndarray
+    loss_vel: np.ndarray
     size_samples: list[list[float]] = field(default_factory=list)
 
     @classmethod
@@ -65,6 +69,8 @@ class Slots:
             bone=np.zeros((n, joint_count, 3)),
             kpoff=np.zeros((n, keypoint_count, 3)),
             kp_floor=np.zeros((n, keypoint_count)),
+            loss_root=np.zeros((n, 3)),
+            loss_vel=np.zeros((n, 3)),
             size_samples=[[] for _ in range(n)],
         )
 

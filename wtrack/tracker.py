@@ -75,6 +75,7 @@ class Frame:
         solve: slots solved this frame (matched and new), [S] bool.
         det_of_slot: each solved slot's candidate, -1 elsewhere, [S].
         is_new: slots spawned this frame, [S] bool.
+        revived: dormant slots re-identified this frame (restarted like new ones, keeping their id), [S] bool.
         obs, w: the keypoints [px] and confidences each slot is fitted to, [S, K, 2] and [S, K].
     """
 
@@ -86,6 +87,7 @@ class Frame:
     solve: np.ndarray | None = None
     det_of_slot: np.ndarray | None = None
     is_new: np.ndarray | None = None
+    revived: np.ndarray | None = None
     obs: np.ndarray | None = None
     w: np.ndarray | None = None
 
@@ -198,8 +200,13 @@ class Tracker:
 
     @property
     def track_count(self) -> int:
-        """Tracks alive now (new, tracked and lost)."""
-        return len(self.slots.live())
+        """Tracks reported now (new, tracked and lost; dormant ones waiting for re-identification not counted)."""
+        return len(self._reported())
+
+    def _reported(self) -> np.ndarray:
+        """Live slots that are reported: matched, or unmatched for at most ``max_age`` frames."""
+        live = self.slots.live()
+        return live[self.slots.time_since_update[live] <= self.config.max_age]
 
     @property
     def ids_issued(self) -> int:
@@ -237,7 +244,8 @@ class Tracker:
         cfg, cand = self.config, frame.candidates
         matches = np.zeros((0, 2), dtype=np.int64)
         unmatched = list(range(len(cand)))
-        live = frame.live
+        dormant = frame.live[self.slots.time_since_update[frame.live] > cfg.max_age]
+        live = frame.live[self.slots.time_since_update[frame.live] <= cfg.max_age]
         if len(live):
             (frame.pred_px,) = self.transfer.get(self.data.kp_px)
             root_z = np.maximum(frame.pred[live, 2], 0.1)
@@ -249,11 +257,13 @@ class Tracker:
             ok = cand.score[pairs[:, 1]] >= cfg.min_track_score
             matches = np.stack([live[pairs[ok, 0]], pairs[ok, 1]], axis=1)
             unmatched = sorted(set(unmatched) | set(pairs[~ok, 1].tolist()))
+        revived = np.array(self._revive(cand, unmatched, dormant), dtype=np.int64).reshape(-1, 2)
+        unmatched = [m for m in unmatched if m not in set(revived[:, 1].tolist())]
         new = np.array(self._spawn(cand, unmatched), dtype=np.int64).reshape(-1, 2)
         S = self.capacity
         if len(frame.pred) < S:  # the spawn grew the slots: the new ones are free or new (started below)
             frame.pred = np.concatenate([frame.pred, np.zeros((S - len(frame.pred), frame.pred.shape[1]))])
-        pairs = np.concatenate([matches, new])
+        pairs = np.concatenate([matches, revived, new])
         solved, m_idx = pairs[:, 0], pairs[:, 1]
         frame.matches = matches
         frame.solve = np.zeros(S, dtype=bool)
@@ -262,15 +272,18 @@ class Tracker:
         frame.det_of_slot[solved] = m_idx
         frame.is_new = np.zeros(S, dtype=bool)
         frame.is_new[new[:, 0]] = True
+        frame.revived = np.zeros(S, dtype=bool)
+        frame.revived[revived[:, 0]] = True
+        fresh = frame.is_new | frame.revived  # start from the placed rest pose, σ annealed
         frame.obs = np.zeros((S, self.K, 2))
         frame.w = np.zeros((S, self.K))
         sigma = np.full(S, 10.0)
         frame.obs[solved] = cand.px[m_idx]
         frame.w[solved] = cand.conf[m_idx]
         sigma[solved] = np.maximum(cfg.sigma_fraction * cand.extent[m_idx], 1.0)
-        sigma_start = np.where(frame.is_new, sigma * cfg.sigma_anneal_new, sigma)
+        sigma_start = np.where(fresh, sigma * cfg.sigma_anneal_new, sigma)
         smooth = np.where(self.slots.hist_n >= 1, cfg.w_smooth, 0.0)
-        start = np.where(frame.is_new[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
+        start = np.where(fresh[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
         inp, put = self.data.inputs, self.transfer.put
         for arr, host in ((inp.obs_px, frame.obs), (inp.obs_w, frame.w), (inp.sigma, sigma),
                           (inp.sigma_start, sigma_start), (inp.smooth_w, smooth), (self.data.dof, start),
@@ -288,12 +301,17 @@ class Tracker:
         dof, joints, kp, energy = (a.astype(np.float64) for a in self.transfer.get(d.dof, d.kin.joint_pos, d.kp_px,
                                                                                    d.energy))  # fmt: skip
         lost = (sl.id >= 0) & ~solve
+        # Where a track was and how it moved when it lost its detections: re-identification extrapolates from it.
+        newly_lost = lost & (sl.time_since_update == 0)
+        sl.loss_root[newly_lost] = sl.hist1[newly_lost, 0:3]
+        sl.loss_vel[newly_lost] = np.where((sl.hist_n[newly_lost] >= 2)[:, None],
+                                           sl.hist1[newly_lost, 0:3] - sl.hist2[newly_lost, 0:3], 0.0)  # fmt: skip
         sl.hist2 = np.where(solve[:, None] | lost[:, None], sl.hist1, sl.hist2)
         sl.hist1 = np.where(solve[:, None], dof, np.where(lost[:, None], frame.pred, sl.hist1))
         sl.hist_n = np.where(solve, sl.hist_n + 1, sl.hist_n)
         sl.time_since_update = np.where(solve, 0, np.where(lost, sl.time_since_update + 1, sl.time_since_update))
         sl.age = np.where(sl.id >= 0, sl.age + 1, sl.age)
-        sl.id[lost & (sl.time_since_update > cfg.max_age)] = -1
+        sl.id[lost & (sl.time_since_update > cfg.max_age + cfg.reid_frames)] = -1
         self._refine_sizes(frame.candidates, frame.matches)
         self._self_calibrate(frame)
 
@@ -303,7 +321,7 @@ class Tracker:
         confidence = np.where(wsum > 0, np.clip(energy / np.maximum(wsum, 1e-12), 0.0, 1.0), 0.0)
         src = frame.candidates.source
         out = []
-        for s in sl.live():
+        for s in self._reported():
             if solve[s]:
                 jc, kps, res, conf_s = joints[s], kp[s], residual[s], float(confidence[s])
                 status = TrackStatus.NEW if frame.is_new[s] else TrackStatus.TRACKED
@@ -397,10 +415,7 @@ class Tracker:
         cfg = self.config
         if not unmatched:
             return []
-        idx = np.array(unmatched, dtype=np.int64)
-        vis_w = cand.vis_w[idx]
-        visible = [group_mean(cand.px[idx], vis_w, g)[1] for g in (self.roles.upper, self.roles.lower, self.roles.root)]
-        idx = idx[(cand.score[idx] >= cfg.alpha) & visible[0] & visible[1] & visible[2]]
+        idx = self._spawnable(cand, unmatched)
         if len(idx) == 0:
             return []
         cpx, cw = cand.px[idx], cand.vis_w[idx]
@@ -453,6 +468,61 @@ class Tracker:
             sl.hist1[s] = sl.hist2[s] = init
             sl.base[s] = base[i]
             out.append((s, int(m)))
+        return out
+
+    def _spawnable(self, cand: Candidates, unmatched: list[int]) -> np.ndarray:
+        """The unmatched candidates that may start (or revive) a track: score ≥ α and a visible torso."""
+        idx = np.array(unmatched, dtype=np.int64)
+        if len(idx) == 0:
+            return idx
+        vis_w = cand.vis_w[idx]
+        visible = [group_mean(cand.px[idx], vis_w, g)[1] for g in (self.roles.upper, self.roles.lower, self.roles.root)]
+        return idx[(cand.score[idx] >= self.config.alpha) & visible[0] & visible[1] & visible[2]]
+
+    def _revive(self, cand: Candidates, unmatched: list[int], dormant: np.ndarray):
+        """Re-identification: match dormant tracks to candidates that would otherwise start new tracks, by where the
+        person stands (the candidate placed by Eq. 2-3 at the track's size, against where the track would be had
+        it walked on, or stopped, since it was last seen) and, with a floor, by stature. A match restarts the
+        track from the placed rest pose, keeping its id and skeleton. Returns (slot, candidate) pairs."""
+        cfg, sl = self.config, self.slots
+        idx = self._spawnable(cand, unmatched) if len(dormant) and cfg.reid_frames > 0 else np.zeros(0, np.int64)
+        if len(idx) == 0:
+            return []
+        cam, roles = self.camera, self.roles
+        px, w = cand.px[idx], cand.vis_w[idx]
+        unit = root_from_torso(cam, px, w, roles, np.ones(len(idx)), cfg.depth_fraction)  # linear in the size
+        size = sl.size[dormant]
+        roots = unit[None] * size[:, None, None]  # [T, M, 3]
+        # Where the person would be had they walked on as when last seen, or had they stopped there.
+        unseen = sl.time_since_update[dormant].astype(float)
+        walked = sl.loss_root[dormant] + sl.loss_vel[dormant] * unseen[:, None]
+        distance = np.full(roots.shape[:2], np.inf)
+        for expected in (walked, sl.loss_root[dormant]):
+            if cam.has_extrinsics:  # on the floor
+                d = cam.cam_to_world(roots)[..., :2] - cam.cam_to_world(expected)[:, None, :2]
+            else:  # in the camera's horizontal plane (x, z)
+                d = (roots - expected[:, None])[..., [0, 2]]
+            distance = np.minimum(distance, np.linalg.norm(d, axis=-1))
+        gate = np.minimum(cfg.reid_distance + 0.02 * unseen, 3.0)
+        cost = distance / gate[:, None]
+        if cam.has_extrinsics:
+            skel = self.skeleton
+            stature = size_from_ground(cam, px, w, roles, skel.size_default, (skel.size_min, skel.size_max))
+            differs = np.abs(stature[None] / size[:, None] - 1) > cfg.reid_size_ratio
+            cost = np.where(differs & np.isfinite(stature)[None], np.inf, cost)
+        pairs, _, _ = associate(cost, 1.0)
+        out = []
+        for t, m in pairs:
+            s, c = int(dormant[t]), int(idx[m])
+            root = roots[t, m]
+            init = np.zeros(self.skeleton.dof_count)
+            init[0:3] = root
+            init[self._scale_dofs] = sl.hist1[s, self._scale_dofs]  # the person's segment lengths are kept
+            sl.hist1[s] = sl.hist2[s] = init
+            sl.hist_n[s] = 0
+            sl.base[s] = facing_bases(cam, root[None], px[m : m + 1], w[m : m + 1], roles, size[t : t + 1])[0]
+            self._geometry_dirty = True
+            out.append((s, c))
         return out
 
     def _set_size(self, s: int, size: float) -> None:

@@ -171,6 +171,15 @@ def _scene_occlude(shared, frames):
     return ps, scene_camera(1.6, 8.0)
 
 
+def _scene_return(shared, frames):
+    """A walker unseen for 3 s in mid-crossing (behind a wall, or out of view and back), beside a person standing."""
+    walker = _lateral(_clip(shared, WALKS[1]), 1, 5.5, 0.0, frames)
+    walker.hidden = (80, 170)
+    return [walker, _static(_clip(shared, "cmu_bvh11_subject131/scaled_131_02.bvh"), 7.5, 2.0, -1.6)], scene_camera(
+        1.6, 8.0
+    )
+
+
 SCENES = {
     "walk": SceneSpec("walk", "one person walking across (Bandai walk)", 240, _scene_walk),
     "salsa": SceneSpec("salsa", "the two-person CMU salsa couple 60_01/61_01", 300, _scene_salsa),
@@ -181,6 +190,7 @@ SCENES = {
     "hop": SceneSpec("hop", "a hop and a start-walk-stop with standing still (CMU 131)", 240, _scene_hop),
     "behind": SceneSpec("behind", "walking away from the camera, toward it, and turning", 240, _scene_behind),
     "occlude": SceneSpec("occlude", "a walker hidden behind a kicking person while passing", 240, _scene_occlude),
+    "return": SceneSpec("return", "a walker unseen for 3 s in mid-crossing, then back", 240, _scene_return),
 }
 
 

@@ -33,7 +33,8 @@ SITE_NOISE = {"l_wrist": 2.0, "r_wrist": 2.0, "l_ankle": 1.6, "r_ankle": 1.6, "l
 class Placement:
     """One clip in a scene: rotated by ``yaw`` [rad] about world Z, moved by ``shift`` [m], starting at scene frame
     ``start`` from clip frame ``clip_start`` (``loop`` repeats a short clip). Clips recorded together (the salsa
-    couple) get the same yaw and shift."""
+    couple) get the same yaw and shift. ``hidden``: scene frames [a, b) in which the person is not detected at all
+    (behind a wall, or out of view) and not scored."""
 
     clip: MocapClip
     yaw: float = 0.0
@@ -41,6 +42,7 @@ class Placement:
     start: int = 0
     clip_start: int = 0
     loop: bool = False
+    hidden: tuple[int, int] | None = None
 
 
 @dataclass
@@ -134,6 +136,8 @@ def render(
             if pl.loop:
                 k %= pl.clip.frames
             if k < 0 or k >= pl.clip.frames or f < pl.start:
+                continue
+            if pl.hidden is not None and pl.hidden[0] <= f < pl.hidden[1]:
                 continue
             c, s = np.cos(pl.yaw), np.sin(pl.yaw)
             Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])

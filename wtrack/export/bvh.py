@@ -34,7 +34,7 @@ def _fmt(v) -> str:
 
 
 def bvh_text(recording: Recording, track: Track) -> str:
-    """The BVH document of one track (frames from its first to its last)."""
+    """The BVH document of one track (every input frame from its first to its last)."""
     skel = recording.skeleton
     kids = _children(skel.joint_parent)
     offsets = recording.bone_offsets(track) * CM
@@ -75,6 +75,12 @@ def bvh_text(recording: Recording, track: Track) -> str:
     F = len(pos)
     eul = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_euler(CHANNEL_ORDER, degrees=True).reshape(F, -1)
     values = np.concatenate([root_pos, eul_root, eul], axis=1)
+    # One row per input frame of the track's span: where it was dormant (unseen, before being recognised again)
+    # the last pose is held, so the motion keeps its timing.
+    frames = np.asarray(track.frames)
+    timeline = np.array([f for f in recording.frame_indices if frames[0] <= f <= frames[-1]] or frames)
+    values = values[np.searchsorted(frames, timeline, side="right") - 1]
+    F = len(values)
     lines += ["MOTION", f"Frames: {F}", f"Frame Time: {1.0 / recording.fps:.8f}"]
     lines += [_fmt(row) for row in values]
     return "\n".join(lines) + "\n"
