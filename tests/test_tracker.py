@@ -295,3 +295,12 @@ def test_a_person_hidden_for_seconds_gets_their_id_back():
         keep = [i for i, pid in enumerate(scene.truth_ids[f]) if not (pid == 0 and f in hidden)]
         no_reid.update(Detections(det.keypoints[keep], det.confidence[keep], det.layout, index=f))
     assert no_reid.ids_issued == 3  # without re-identification the returning person is someone new
+
+
+def test_batch_slots_are_reclaimed_from_dormant_tracks():
+    """In a batch (fixed slots), people who come and go do not exhaust the slots: dormant tracks give theirs up."""
+    persons = [PersonSpec(1.7, (x, 6.0), (x, 6.0), motion="stand", facing=-np.pi / 2, first=10 * i, last=10 * i + 8)
+               for i, x in enumerate(np.linspace(-2.0, 2.0, 5))]  # fmt: skip
+    scene = make_scene(persons, 50, layout="coco17", seed=2)
+    (states,) = track_batch([scene.frames], scene.camera, TrackerConfig(max_age=2), layout="coco17", capacity=2)
+    assert len({s.id for frame in states for s in frame}) == 5

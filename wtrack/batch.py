@@ -20,8 +20,8 @@ from .types import Detections, PersonState
 
 
 def slot_bound(frames: Sequence[Detections], max_age: int) -> int:
-    """Person slots a sequence can need: tracks alive at once ≤ candidates of the last max_age + 1 frames (pass
-    max_age + reid_frames: dormant tracks hold their slots too)."""
+    """Person slots a sequence can need: reported tracks at once ≤ candidates of the last max_age + 1 frames (dormant
+    tracks give their slots up when a batch runs out, see :meth:`wtrack.Tracker.plan`)."""
     counts = np.array([len(d) for d in frames] or [0])
     window = max_age + 1
     padded = np.concatenate([np.zeros(window - 1, int), counts])
@@ -90,7 +90,7 @@ class BatchTracker:
     ) -> list[list[list[PersonState]]]:
         """Track whole sequences side by side; returns per sequence its per-frame states (the same as one by one)."""
         cfg = config or TrackerConfig()
-        cap = capacity or max(slot_bound(seq, cfg.max_age + cfg.reid_frames) for seq in sequences)
+        cap = capacity or max(slot_bound(seq, cfg.max_age) for seq in sequences)
         bt = cls(cameras, len(sequences), cfg, capacity=cap, **kw)
         out: list[list[list[PersonState]]] = [[] for _ in sequences]
         for f in range(max(len(s) for s in sequences)):

@@ -283,7 +283,7 @@ def cmd_batch(args) -> int:
     layout = layouts.pop()
     fps = args.fps or 30.0
     t0 = time.perf_counter()
-    cap = max(slot_bound(s.frames, cfg.max_age + cfg.reid_frames) for s in seqs)
+    cap = max(slot_bound(s.frames, cfg.max_age) for s in seqs)
     bt = BatchTracker(camera, len(seqs), cfg, capacity=cap, skeleton=args.skeleton, layout=layout, device=device)
     recs = [Recording(bt.trackers[0].skeleton, camera, fps, layout) for _ in seqs]
     frames = max(len(s) for s in seqs)

@@ -446,6 +446,13 @@ class Tracker:
             base = facing_bases(self.camera, np.array([[0.0, 0.0, 1.0]] * len(idx)), cpx, 0 * cw, self.roles, size)
 
         free = self.slots.free()
+        if len(free) < len(idx) and self._shared:
+            # A batch's slots cannot grow: dormant tracks, longest unseen first, give theirs up.
+            sl = self.slots
+            dormant = sl.live()[sl.time_since_update[sl.live()] > cfg.max_age]
+            evict = dormant[np.argsort(-sl.time_since_update[dormant])][: len(idx) - len(free)]
+            sl.id[evict] = -1
+            free = self.slots.free()
         if len(free) < len(idx):
             if self._shared:
                 raise RuntimeError(
