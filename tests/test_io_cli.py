@@ -228,7 +228,7 @@ def _bad_cases(tmp_path, scene):
         ),  # fmt: skip
         "not_a_pose_model": (["track", str(video), "--model", str(not_pose)], "not a supported pose model"),
         "camera_missing_fields": (kp + [str(folder), "--camera", str(cam_missing)], "missing field(s) fy"),
-        "camera_fx": (kp + [str(folder), "--camera", str(cam_fx)], "fx and fy must be > 0"),
+        "camera_fx": (kp + [str(folder), "--camera", str(cam_fx)], "fx and fy must be focal lengths"),
         "camera_R": (kp + [str(folder), "--camera", str(cam_r)], "R is not a rotation"),
         "unwritable_output": (kp + [str(folder), "--out", str(tmp_path / "ok.avi" / "x.json")], "cannot write"),
         "no_model": (["track", str(video)], "need --model"),

@@ -15,6 +15,10 @@ import numpy as np
 
 from .kernels.projection import DEPTH_MIN
 
+MIN_FOCAL_PX, MAX_FOCAL_PX = 1.0, 1.0e7
+"""Focal lengths [px] a camera may have (a 1e-300 or 1e308 px focal length is a broken file, not a lens)."""
+MAX_IMAGE_PX = 1.0e5
+"""The largest image side [px], and the farthest a principal point may lie from the origin."""
 DEFAULT_FOV_DEG = 60.0
 """Horizontal field of view assumed when no camera is given (typical of webcams and phone main cameras)."""
 
@@ -48,16 +52,24 @@ class Camera:
     def __post_init__(self) -> None:
         for name in ("fx", "fy", "cx", "cy"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            number = isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, (bool, np.bool_))
+            if not number or not math.isfinite(v):
                 raise ValueError(f"camera: {name} must be a finite number, got {v!r}")
             setattr(self, name, float(v))
-        if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"camera: fx and fy must be > 0, got fx={self.fx}, fy={self.fy}")
+        if not (MIN_FOCAL_PX <= self.fx <= MAX_FOCAL_PX and MIN_FOCAL_PX <= self.fy <= MAX_FOCAL_PX):
+            raise ValueError(f"camera: fx and fy must be focal lengths of {MIN_FOCAL_PX:g} to {MAX_FOCAL_PX:g} px, "
+                             f"got fx={self.fx:g}, fy={self.fy:g}")  # fmt: skip
+        if max(abs(self.cx), abs(self.cy)) > MAX_IMAGE_PX:
+            raise ValueError(
+                f"camera: cx and cy must lie within {MAX_IMAGE_PX:g} px, got cx={self.cx:g}, cy={self.cy:g}"
+            )
         for name in ("width", "height"):
             v = getattr(self, name)
             if v is not None:
-                if not float(v).is_integer() or v <= 0:
+                if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
                     raise ValueError(f"camera: {name} must be a positive integer, got {v!r}")
+                if not math.isfinite(v) or not float(v).is_integer() or not 0 < v <= MAX_IMAGE_PX:
+                    raise ValueError(f"camera: {name} must be a positive integer up to {MAX_IMAGE_PX:g}, got {v!r}")
                 setattr(self, name, int(v))
         if self.dist is not None:
             d = np.asarray(self.dist, dtype=np.float64).reshape(-1)

@@ -25,8 +25,8 @@ def _parse_size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise UsageError(f"--size must look like 1280x720, got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise UsageError(f"--size must be positive, got {text!r}")
+    if not (0 < w <= MAX_PIXEL and 0 < h <= MAX_PIXEL):
+        raise UsageError(f"--size must be between 1x1 and {MAX_PIXEL:.0f}x{MAX_PIXEL:.0f} pixels, got {text!r}")
     return w, h
 
 
@@ -53,20 +53,37 @@ def _guess_size(seq) -> tuple[int, int]:
     return int(np.ceil(mx[0])), int(np.ceil(mx[1]))
 
 
+def _check_options(args) -> None:
+    """Refuse absurd option values before any work (argparse checks only their types)."""
+    import math
+
+    def bad(name, value, rule):
+        raise UsageError(f"{name} {rule}, got {value}")
+
+    if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
+        bad("--fps", args.fps, "must be a finite frame rate > 0")
+    if args.fov is not None and not (math.isfinite(args.fov) and 0 < args.fov < 180):
+        bad("--fov", args.fov, "must be a horizontal field of view in (0, 180) degrees")
+    if args.max_frames is not None and args.max_frames < 1:
+        bad("--max-frames", args.max_frames, "must be >= 1")
+    if args.height is not None and not (math.isfinite(args.height) and 0.3 <= args.height <= 3.0):
+        bad("--height", args.height, "is a stature in metres (0.3-3.0)")
+
+
 def _camera(args, size: tuple[int, int]):
     from .camera import DEFAULT_FOV_DEG, Camera
     from .io.camera_files import load_camera
 
-    if args.camera and args.fov:
+    if args.camera and args.fov is not None:
         raise UsageError("give --camera or --fov, not both")
     if args.camera:
         cam = load_camera(args.camera)
         if cam.width is None:
             cam.width, cam.height = size
         return cam
-    fov = args.fov if args.fov else DEFAULT_FOV_DEG
+    fov = args.fov if args.fov is not None else DEFAULT_FOV_DEG
     cam = Camera.from_fov(size[0], size[1], fov)
-    if not args.fov:
+    if args.fov is None:
         _warn(
             f"no camera given: assuming a {fov:.0f}° horizontal field of view (fx = fy = {cam.fx:.0f} px for "
             f"{size[0]}x{size[1]}) unless the people seen tell it; pass --camera camera.json or --fov DEG"
@@ -82,7 +99,7 @@ def _self_calibration(args, camera, cfg, layout: str, keypoints):
     from .roles import LayoutRoles
     from .skeleton import load_skeleton
 
-    focal_unknown = not args.camera and not args.fov
+    focal_unknown = not args.camera and args.fov is None
     if camera.sources is None and not args.camera:
         how = "default field of view" if focal_unknown else "--fov"
         camera.sources = {"fx": how, "fy": how, "cx": "image centre", "cy": "image centre"}
@@ -149,8 +166,7 @@ def cmd_track(args) -> int:
     for p in (outputs.json, outputs.usd, outputs.preview, Path(args.save_camera) if args.save_camera else None):
         if p is not None:
             check_writable(p)
-    if args.fps is not None and not args.fps > 0:
-        raise UsageError(f"--fps must be > 0, got {args.fps}")
+    _check_options(args)
     if args.height is not None and not (0.3 <= args.height <= 3.0):
         raise UsageError(f"--height is a stature in metres (0.3-3.0), got {args.height}")
     device = _device(args.device)

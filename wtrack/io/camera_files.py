@@ -22,9 +22,15 @@ def load_camera(path: str | Path) -> Camera:
 
 def _load_opencv(p: Path) -> Camera:
     try:
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        raise ValueError(f"{p}: not a readable OpenCV calibration file ({e.msg if hasattr(e, 'msg') else e})") from None
+        return _read_opencv(p)
+    except ValueError:
+        raise
+    except Exception as e:  # OpenCV's parser raises cv2.error and SystemError on malformed files
+        raise ValueError(f"{p}: not a readable OpenCV calibration file ({type(e).__name__})") from None
+
+
+def _read_opencv(p: Path) -> Camera:
+    fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
     if not fs.isOpened():
         raise ValueError(f"{p}: not a readable OpenCV calibration file")
     try:
@@ -44,6 +50,8 @@ def _load_opencv(p: Path) -> Camera:
             t = fs.getNode("T").mat()
     finally:
         fs.release()
+    if (R is None) != (t is None):
+        raise ValueError(f"{p}: give both 'R' and 't' (world→camera) or neither")
     doc = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])}
     if w and h:
         doc["width"], doc["height"] = int(w), int(h)

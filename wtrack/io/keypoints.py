@@ -56,6 +56,8 @@ def _load_json(path: Path):
 
 
 def _triples(values, path: Path, what: str) -> np.ndarray:
+    if not isinstance(values, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        raise ValueError(f"{path}: {what} must be a flat list of numbers (x, y, confidence triples)")
     a = np.asarray(values, dtype=np.float64)
     if a.ndim != 1 or a.size % 3:
         raise ValueError(f"{path}: {what} must be a flat list of (x, y, confidence) triples, got {a.size} numbers")
@@ -127,14 +129,21 @@ def read_coco_results(path: str | Path) -> KeypointSequence:
         t = _triples(r["keypoints"], p, f"entry {i} keypoints")
         if t.shape[0] != 17:
             raise ValueError(f"{p}: entry {i} has {t.shape[0]} keypoints; COCO person keypoints have 17")
-        by_image.setdefault(r["image_id"], []).append((t, float(r.get("score", np.nan))))
-    ids = sorted(by_image, key=lambda k: (not isinstance(k, int), k))
+        image_id, score = r["image_id"], r.get("score")
+        if isinstance(image_id, bool) or not isinstance(image_id, (int, str)):
+            raise ValueError(f"{p}: entry {i} 'image_id' must be an integer or a string, got {image_id!r:.40}")
+        if isinstance(image_id, int) and not 0 <= image_id < 2**53:
+            raise ValueError(f"{p}: entry {i} 'image_id' {image_id:.3g} is out of range (0 to 2^53)")
+        if score is not None and (isinstance(score, bool) or not isinstance(score, (int, float))):
+            raise ValueError(f"{p}: entry {i} 'score' must be a number, got {score!r:.40}")
+        by_image.setdefault(image_id, []).append((t, np.nan if score is None else float(score)))
+    ids = sorted(by_image, key=lambda k: (not isinstance(k, int), str(k) if isinstance(k, str) else k))
     numeric = all(isinstance(k, int) and k >= 0 for k in ids)
     out = []
     for n, image_id in enumerate(ids):
         rows = by_image[image_id]
         a = np.stack([t for t, _ in rows])
-        score = np.array([s for _, s in rows])
+        score = np.nan_to_num(np.array([s for _, s in rows]), nan=np.nan, posinf=1.0, neginf=0.0)
         # COCO visibility flags (0/1/2) in ground truth, confidences in results: both map to [0, 1].
         conf = a[..., 2] / 2.0 if np.all(np.isin(a[..., 2], (0.0, 1.0, 2.0))) and a[..., 2].max() > 1 else a[..., 2]
         out.append(
@@ -178,26 +187,44 @@ def write_npz(path: str | Path, frames: list[Detections], *, fps: float | None =
 
 
 def read_npz(path: str | Path) -> KeypointSequence:
-    """Read the wtrack NPZ format (see :func:`write_npz`)."""
+    """Read the wtrack NPZ format (see :func:`write_npz`); any damage is a ValueError naming the file."""
     p = Path(path)
     try:
-        z = np.load(p, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{p}: not a readable NPZ file ({e})") from None
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # truncated or corrupt archives raise zipfile, zlib, EOF and pickle errors
+        raise ValueError(f"{p}: not a readable NPZ file ({type(e).__name__}: {str(e)[:80]})") from None
     need = {"frames", "keypoints", "confidence", "layout"}
-    if not need <= set(z.files):
-        raise ValueError(f"{p}: NPZ lacks {', '.join(sorted(need - set(z.files)))}")
-    f, kp, conf = z["frames"], z["keypoints"], z["confidence"]
+    if not need <= set(arrays):
+        raise ValueError(f"{p}: NPZ lacks {', '.join(sorted(need - set(arrays)))}")
+    f, kp, conf = arrays["frames"], arrays["keypoints"], arrays["confidence"]
+    if f.dtype.kind not in "iu" or kp.dtype.kind not in "fiu" or conf.dtype.kind not in "fiu":
+        raise ValueError(f"{p}: frames must be integers and keypoints/confidence numbers, got {f.dtype}, "
+                         f"{kp.dtype}, {conf.dtype}")  # fmt: skip
     if kp.ndim != 3 or kp.shape[2] != 2 or conf.shape != kp.shape[:2] or f.shape != kp.shape[:1]:
         raise ValueError(f"{p}: expected frames [M], keypoints [M, K, 2], confidence [M, K]; got {f.shape}, "
                          f"{kp.shape}, {conf.shape}")  # fmt: skip
-    layout = str(z["layout"])
-    indices = z["frame_indices"] if "frame_indices" in z.files else np.unique(f)
-    fps = float(z["fps"]) if "fps" in z.files and np.isfinite(z["fps"]) else None
+    layout = arrays["layout"]
+    if layout.dtype.kind not in "US" or layout.ndim != 0 or not str(layout):
+        raise ValueError(f"{p}: 'layout' must be a layout name (a string)")
+    layout = str(layout)
+    indices = arrays.get("frame_indices", np.unique(f))
+    if indices.dtype.kind not in "iu" or indices.ndim != 1 or len(np.unique(indices)) != len(indices):
+        raise ValueError(f"{p}: 'frame_indices' must be distinct integers, one per frame")
+    if not np.isin(f, indices).all():
+        raise ValueError(f"{p}: 'frames' names frame {int(f[~np.isin(f, indices)][0])}, not in 'frame_indices'")
+    if np.any(indices < 0):
+        raise ValueError(f"{p}: frame numbers must be >= 0, got {int(indices.min())}")
+    fps = None
+    if "fps" in arrays:
+        v = arrays["fps"]
+        if v.dtype.kind not in "fiu" or v.size != 1:
+            raise ValueError(f"{p}: 'fps' must be a number")
+        fps = float(v.reshape(-1)[0]) if np.isfinite(v).all() and float(v.reshape(-1)[0]) > 0 else None
     out = []
     for i in indices:
         m = f == i
-        out.append(Detections(kp[m], conf[m], layout, index=int(i)))
+        out.append(Detections(kp[m].astype(np.float64), conf[m].astype(np.float64), layout, index=int(i)))
     return KeypointSequence(out, layout, str(p), fps=fps)
 
 

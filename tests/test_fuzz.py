@@ -1,0 +1,161 @@
+"""Fuzz: a few hundred mutated inputs through every reader and the CLI: each run ends with exit 0 or a one-line
+error naming its file (exit 2), never a traceback."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from wtrack.cli import main
+from wtrack.io.keypoints import write_npz
+from wtrack.synth import PersonSpec, make_scene
+
+from .fuzz_inputs import json_mutants, npz_mutants
+
+CASES = 40  # per input kind
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene([PersonSpec(1.7, (-1.0, 5.0), (1.0, 5.0))], 3, layout="body25", noise_px=1.0, seed=1)
+
+
+def _run(args, capsys) -> tuple[int, str]:
+    rc = main(args + ["--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    return rc, (err[-1] if err else "")
+
+
+FAILURES: list[str] = []
+
+
+def _check(rc: int, last: str, name: str) -> None:
+    """A clean exit: 0, or 2 with a one-line error naming the file (or the option)."""
+    ok = rc == 0 or (rc == 2 and last.startswith("wtrack: error: ") and (name in last or "--" in last))
+    if not ok:
+        FAILURES.append(f"{name}: rc {rc}: {last[:200]}")
+
+
+@pytest.fixture(autouse=True)
+def _report():
+    FAILURES.clear()
+    yield
+    assert not FAILURES, "\n".join(FAILURES)
+
+
+def _openpose_doc(det):
+    people = [{"person_id": [-1], "pose_keypoints_2d": np.concatenate([det.keypoints[i], det.confidence[i][:, None]],
+                                                                     1).ravel().round(2).tolist()}
+              for i in range(len(det))]  # fmt: skip
+    return {"version": 1.3, "people": people}
+
+
+def test_fuzz_openpose_folders(scene, tmp_path, capsys):
+    """Mutated OpenPose frame files: clean exits only."""
+    for i, text in enumerate(json_mutants(_openpose_doc(scene.frames[1]), CASES, seed=1)):
+        d = tmp_path / f"op{i}"
+        d.mkdir()
+        for f, det in enumerate(scene.frames):
+            body = text if f == 1 else json.dumps(_openpose_doc(det))
+            (d / f"clip_{f:012d}_keypoints.json").write_text(body)
+        rc, last = _run(["track", "--keypoints", str(d), "--out", str(tmp_path / f"op{i}.json")], capsys)
+        _check(rc, last, d.name)
+
+
+def test_fuzz_coco_results(scene, tmp_path, capsys):
+    """Mutated COCO results files: clean exits only."""
+    from wtrack.synth import make_scene as ms
+
+    sc = ms([PersonSpec(1.7, (-1.0, 5.0), (1.0, 5.0))], 3, layout="coco17", noise_px=1.0, seed=1)
+    doc = [{"image_id": f, "category_id": 1, "score": 0.9,
+            "keypoints": np.concatenate([d.keypoints[0], d.confidence[0][:, None]], 1).ravel().round(2).tolist()}
+           for f, d in enumerate(sc.frames)]  # fmt: skip
+    for i, text in enumerate(json_mutants(doc, CASES, seed=2)):
+        p = tmp_path / f"coco{i}.json"
+        p.write_text(text)
+        rc, last = _run(["track", "--keypoints", str(p), "--out", str(tmp_path / f"c{i}.out.json")], capsys)
+        _check(rc, last, p.name)
+
+
+def test_fuzz_npz(scene, tmp_path, capsys):
+    """Mutated and broken NPZ files: clean exits only."""
+    base = tmp_path / "base.npz"
+    write_npz(base, scene.frames, fps=30.0)
+    arrays = dict(np.load(base, allow_pickle=False))
+    for i, m in enumerate(npz_mutants(arrays, CASES, seed=3)):
+        p = tmp_path / f"m{i}.npz"
+        if isinstance(m, bytes):
+            p.write_bytes(m)
+        else:
+            np.savez(p, **m)
+        rc, last = _run(["track", "--keypoints", str(p), "--out", str(tmp_path / f"m{i}.json")], capsys)
+        _check(rc, last, p.name)
+    raw = base.read_bytes()
+    for i, cut in enumerate(np.linspace(10, len(raw) - 1, 8).astype(int)):
+        p = tmp_path / f"cut{i}.npz"
+        p.write_bytes(raw[:cut])
+        rc, last = _run(["track", "--keypoints", str(p), "--out", str(tmp_path / f"cut{i}.json")], capsys)
+        _check(rc, last, p.name)
+    assert zipfile.is_zipfile(base)
+
+
+def test_fuzz_camera_files(scene, tmp_path, capsys):
+    """Mutated camera.json and OpenCV YAML calibrations: clean exits only."""
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    doc = scene.camera.to_dict()
+    for i, text in enumerate(json_mutants(doc, CASES, seed=4)):
+        p = tmp_path / f"cam{i}.json"
+        p.write_text(text)
+        rc, last = _run(["track", "--keypoints", str(kp), "--camera", str(p), "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _check(rc, last, p.name)
+    c = scene.camera
+    yaml = ("%YAML:1.0\n---\nimage_width: 1280\nimage_height: 720\ncamera_matrix: !!opencv-matrix\n   rows: 3\n"
+            f"   cols: 3\n   dt: d\n   data: [ {c.fx}, 0., {c.cx}, 0., {c.fy}, {c.cy}, 0., 0., 1. ]\n"
+            "distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
+            "   data: [ 0., 0., 0., 0., 0. ]\n")  # fmt: skip
+    rng = np.random.default_rng(5)
+    for i in range(CASES):
+        if i % 2:
+            pos = int(rng.integers(len(yaml)))
+            text = yaml[:pos] + str(rng.choice(list("[]:,-!%\n x9"))) + yaml[pos + 1 :]
+        else:
+            text = yaml[: int(rng.integers(len(yaml)))]
+        p = tmp_path / f"cam{i}.yml"
+        p.write_text(text)
+        rc, last = _run(["track", "--keypoints", str(kp), "--camera", str(p), "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _check(rc, last, p.name)
+
+
+def test_fuzz_skeleton_files(scene, tmp_path, capsys):
+    """Mutated skeleton files: clean exits only."""
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    from importlib import resources
+
+    doc = json.loads((resources.files("wtrack") / "data" / "skeletons" / "human26.json").read_text())
+    for i, text in enumerate(json_mutants(doc, CASES, seed=6)):
+        p = tmp_path / f"sk{i}.json"
+        p.write_text(text)
+        rc, last = _run(["track", "--keypoints", str(kp), "--skeleton", str(p), "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _check(rc, last, p.name)
+
+
+@pytest.mark.parametrize("args", [["--fps", "inf"], ["--fps", "nan"], ["--fov", "0"], ["--fov", "nan"],
+                                  ["--size", "1e12x720"], ["--size", "0x0"], ["--height", "inf"],
+                                  ["--max-frames", "-3"], ["--min-track-frames", "x"], ["--fov", "400"]])  # fmt: skip
+def test_fuzz_cli_options(scene, tmp_path, capsys, args):
+    """Absurd option values: a one-line error naming the option (argparse's own errors exit 2 too)."""
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    try:
+        rc, last = _run(["track", "--keypoints", str(kp), "--out", str(tmp_path / "o.json"), *args], capsys)
+    except SystemExit as e:  # argparse: usage line and exit 2
+        rc, last = int(e.code), "--"
+    assert rc == 2, (args, rc, last)
