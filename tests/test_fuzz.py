@@ -15,7 +15,7 @@ from wtrack.synth import PersonSpec, make_scene
 
 from .fuzz_inputs import json_mutants, npz_mutants
 
-CASES = 40  # per input kind
+CASES = 100  # per input kind
 
 
 @pytest.fixture(scope="module")
@@ -159,3 +159,19 @@ def test_fuzz_cli_options(scene, tmp_path, capsys, args):
     except SystemExit as e:  # argparse: usage line and exit 2
         rc, last = int(e.code), "--"
     assert rc == 2, (args, rc, last)
+
+
+@pytest.mark.parametrize("flag", ["--keypoints", "--camera", "--skeleton"])
+def test_special_files_are_refused_not_waited_on(scene, tmp_path, capsys, flag):
+    """A FIFO (or a folder) named where a file is expected is refused at once, never read (a FIFO would block)."""
+    import os
+
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    fifo = tmp_path / ("pipe.npz" if flag == "--keypoints" else "pipe.json")
+    os.mkfifo(fifo)
+    args = ["track", "--out", str(tmp_path / "o.json")]
+    args += ["--keypoints", str(fifo)] if flag == "--keypoints" else ["--keypoints", str(kp), flag, str(fifo)]
+    rc, last = _run(args, capsys)
+    _check(rc, last, fifo.name)
+    assert rc == 2

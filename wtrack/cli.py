@@ -104,6 +104,16 @@ def _self_calibration(args, camera, cfg, layout: str, keypoints):
         how = "default field of view" if focal_unknown else "--fov"
         camera.sources = {"fx": how, "fy": how, "cx": "image centre", "cy": "image centre"}
     skeleton = load_skeleton(args.skeleton)
+    where = args.skeleton or "the human skeleton"
+    if layout not in skeleton.layouts:
+        raise UsageError(f"{where}: has no keypoint layout '{layout}' (has: {', '.join(skeleton.layouts)})")
+    if (
+        keypoints is not None
+        and len(keypoints)
+        and keypoints.frames[0].keypoints.shape[1] != len(skeleton.layouts[layout])
+    ):
+        raise UsageError(f"{where}: layout '{layout}' has {len(skeleton.layouts[layout])} keypoints, "
+                         f"{args.keypoints} has {keypoints.frames[0].keypoints.shape[1]}")  # fmt: skip
     roles = LayoutRoles.build(skeleton, layout)
     on = not camera.has_extrinsics and not args.no_calibration and len(roles.upright) >= 2
     if args.estimate_focal and not focal_unknown:

@@ -229,13 +229,23 @@ def load_skeleton(source: str | Path | dict | None = None) -> Skeleton:
             raise ValueError(f"unknown skeleton '{source}' (shipped: {', '.join(known)}; or give a .json path)")
         return _parse(json.loads(shipped.read_text()), f"{source}.json")
     path = str(text_path)
+    if text_path.exists() and not text_path.is_file():  # a FIFO would block, a folder is not a file
+        raise ValueError(f"{path}: not a regular skeleton file")
     try:
         doc = json.loads(text_path.read_text())
     except OSError as e:
         raise ValueError(f"{path}: cannot read skeleton file: {e.strerror or e}") from None
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
-    return _parse(doc, path)
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text (JSON) skeleton file") from None
+    try:
+        return _parse(doc, path)
+    except ValueError:
+        raise
+    except (TypeError, KeyError, AttributeError, IndexError, RecursionError) as e:
+        # A value of the wrong type somewhere the checks above do not look: still one line naming the file.
+        raise ValueError(f"{path}: malformed skeleton file ({type(e).__name__}: {str(e)[:80]})") from None
 
 
 def _tracking(section, path: str) -> dict:

@@ -71,6 +71,8 @@ def read_openpose(folder: str | Path) -> KeypointSequence:
         raise ValueError(f"{d}: not a folder of OpenPose *_keypoints.json files")
     files = []
     for p in d.glob("*_keypoints.json"):
+        if not p.is_file():  # a FIFO would block the read
+            raise ValueError(f"{p}: not a regular file")
         m = re.search(r"(\d+)_keypoints\.json$", p.name)
         if m is None:
             raise ValueError(f"{p}: no frame number before '_keypoints.json' in the file name")
@@ -233,6 +235,8 @@ def open_keypoints(path: str | Path) -> KeypointSequence:
     p = Path(path)
     if not p.exists():
         raise ValueError(f"{p}: no such file or folder")
+    if not (p.is_dir() or p.is_file()):  # a FIFO or a device would block or never end
+        raise ValueError(f"{p}: not a regular file or folder")
     if p.is_dir():
         return read_openpose(p)
     if p.suffix.lower() == ".npz":
