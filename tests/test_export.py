@@ -385,3 +385,34 @@ def test_bvh_keeps_time_across_a_dormant_gap(tracked, tmp_path):
     rows = [line.split() for line in lines[start:]]
     assert len(rows) == t.frames[-1] - t.frames[0] + 1
     assert rows[25 - t.frames[0]] == rows[19 - t.frames[0]]  # held through the gap
+
+
+def test_outputs_are_written_as_one_set(tmp_path, monkeypatch):
+    """A run whose USD export fails leaves the earlier JSON untouched and no temporaries; a reused BVH folder holds
+    only the new run's person files afterwards."""
+    import wtrack.pipeline as pipeline
+    from wtrack.cli import main
+    from wtrack.io.keypoints import write_npz
+
+    write_npz(tmp_path / "kp.npz", make_scene([PersonSpec(1.7, (-1.5, 5.0), (1.5, 5.0))], 20, layout="body25",
+                                              noise_px=1.0).frames, fps=30.0)  # fmt: skip
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "r.json").write_text("earlier")
+    (out / "bvh").mkdir()
+    (out / "bvh" / "person_7.bvh").write_text("stale")
+    (out / "bvh" / "notes.txt").write_text("kept")
+    args = ["track", "--keypoints", str(tmp_path / "kp.npz"), "--out", str(out / "r.json"), "--usd",
+            str(out / "r.usda"), "--bvh", str(out / "bvh"), "--quiet"]  # fmt: skip
+
+    def broken(*a, **k):
+        raise ValueError("usd writer failed")
+
+    monkeypatch.setattr(pipeline, "to_usd", broken)
+    assert main(args) == 2
+    assert (out / "r.json").read_text() == "earlier" and not (out / "r.usda").exists()
+    assert sorted(p.name for p in out.rglob("*")) == ["bvh", "notes.txt", "person_7.bvh", "r.json"]
+    monkeypatch.undo()
+    assert main(args) == 0
+    assert json.loads((out / "r.json").read_text())["format"] == "wtrack.tracks/1"
+    assert sorted(p.name for p in (out / "bvh").iterdir()) == ["notes.txt", "person_0.bvh"]

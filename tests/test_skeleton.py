@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+from importlib import resources
 
 import numpy as np
 import pytest
@@ -134,3 +135,14 @@ def test_unknown_layout_lists_known():
     """Asking for a layout the skeleton lacks names the known ones."""
     with pytest.raises(ValueError, match="coco17"):
         load_skeleton().layout_sites("mpii16")
+
+
+@pytest.mark.parametrize("name", ["left knee", "l/knee", "", "knee\\n"])
+def test_joint_names_that_break_bvh_or_usd_are_refused(tmp_path, name):
+    """Joint names with spaces, '/' or control characters (a broken BVH, a wrong UsdSkel hierarchy) are refused."""
+    doc = json.loads((resources.files("wtrack") / "data" / "skeletons" / "human26.json").read_text())
+    doc["joints"][5]["name"] = name
+    p = tmp_path / "s.json"
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="s.json.*(names use letters|non-empty)"):
+        load_skeleton(p)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .export import PreviewWriter, check_writable, to_bvh, to_json, to_usd
+from .export.common import OutputSet
 from .record import Recording
 from .tracker import Tracker
 from .types import Detections
@@ -241,14 +242,19 @@ def run(
             # On an input shorter than the minimum, a track seen throughout is kept.
             shown = rec.for_export(min(outputs.min_track_frames, summary.frames))
             summary.exported = len(shown.tracks)
+            with OutputSet() as files:  # all or nothing: renamed together once every export has succeeded
+                if outputs.json is not None:
+                    to_json(shown, files.file(outputs.json), extra=stats)
+                if outputs.usd is not None:
+                    to_usd(shown, files.file(outputs.usd))
+                if outputs.bvh is not None:
+                    paths = to_bvh(shown, files.folder(outputs.bvh))
+                files.commit()
             if outputs.json is not None:
-                to_json(shown, outputs.json, extra=stats)
                 summary.written.append(f"JSON {outputs.json}")
             if outputs.usd is not None:
-                to_usd(shown, outputs.usd)
                 summary.written.append(f"USD {outputs.usd}")
             if outputs.bvh is not None:
-                paths = to_bvh(shown, outputs.bvh)
                 summary.written.append(f"BVH {outputs.bvh}/ ({len(paths)} files)")
         if late and not summary.interrupted:
             summary.interrupted, summary.signal = True, late[0]

@@ -13,6 +13,7 @@ file, metres once personalised; limits in degrees in the file, radians in memory
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -274,6 +275,9 @@ def _parse(doc: dict, path: str) -> Skeleton:
             raise _fail(path, f"joint #{i}", "every joint needs a non-empty string 'name'")
         if j["name"] in names:
             raise _fail(path, f"joint '{j['name']}'", "duplicate joint name")
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", j["name"]):
+            # BVH names are whitespace-separated tokens and UsdSkel joints are paths: neither takes spaces or '/'.
+            raise _fail(path, f"joint {j['name']!r:.40}", "names use letters, digits, '_', '.' and '-' only")
         names.append(j["name"])
     index = {n: i for i, n in enumerate(names)}
 

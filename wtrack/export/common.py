@@ -56,3 +56,58 @@ def atomic_path(path: str | Path, suffix: str | None = None):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+class OutputSet:
+    """Outputs written as one set: each export writes into a temporary beside its final path, and only when every
+    one succeeded are they all renamed into place (a failing USD export, say, leaves no new JSON either). A BVH
+    folder then holds only this run's ``<prefix>_*.bvh`` files: older ones of the same prefix are removed.
+
+    Use ``set.file(path)`` / ``set.folder(path)`` for the paths to write to, then ``set.commit()``; leaving the
+    ``with`` block without committing removes the temporaries.
+    """
+
+    def __init__(self) -> None:
+        self._files: list[tuple[Path, Path]] = []
+        self._folders: list[tuple[Path, Path, str]] = []
+
+    def __enter__(self) -> OutputSet:
+        return self
+
+    def file(self, path: str | Path) -> Path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=p.suffix, dir=p.parent)
+        os.close(fd)
+        self._files.append((Path(tmp), p))
+        return Path(tmp)
+
+    def folder(self, path: str | Path, prefix: str = "person") -> Path:
+        p = Path(path)
+        p.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".wtrack.", dir=p))
+        self._folders.append((tmp, p, prefix))
+        return tmp
+
+    def commit(self) -> None:
+        umask = os.umask(0)
+        os.umask(umask)
+        for tmp, final in self._files:
+            os.chmod(tmp, 0o666 & ~umask)
+            os.replace(tmp, final)
+        for tmp, final, prefix in self._folders:
+            for old in final.glob(f"{prefix}_*.bvh"):
+                old.unlink()
+            for new in tmp.iterdir():
+                os.replace(new, final / new.name)
+            tmp.rmdir()
+        self._files, self._folders = [], []
+
+    def __exit__(self, *exc) -> None:
+        for tmp, _ in self._files:
+            tmp.unlink(missing_ok=True)
+        for tmp, _, _ in self._folders:
+            for f in tmp.glob("*"):
+                f.unlink(missing_ok=True)
+            if tmp.exists():
+                tmp.rmdir()

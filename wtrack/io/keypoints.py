@@ -19,6 +19,8 @@ import numpy as np
 from ..types import Detections
 
 OPENPOSE_LAYOUTS = {25: "body25", 18: "coco18"}
+MAX_FRAME = 2**31 - 1
+"""Largest frame number an input may carry (USD's frame range and most tools count frames in 32 bits)."""
 COCO_LAYOUTS = {17: "coco17"}
 
 
@@ -76,6 +78,8 @@ def read_openpose(folder: str | Path) -> KeypointSequence:
         m = re.search(r"(\d+)_keypoints\.json$", p.name)
         if m is None:
             raise ValueError(f"{p}: no frame number before '_keypoints.json' in the file name")
+        if int(m.group(1)) > MAX_FRAME:
+            raise ValueError(f"{p}: frame number {m.group(1)[:30]} is beyond {MAX_FRAME}")
         files.append((int(m.group(1)), p))
     if not files:
         raise ValueError(f"{d}: holds no *_keypoints.json files")
@@ -134,8 +138,8 @@ def read_coco_results(path: str | Path) -> KeypointSequence:
         image_id, score = r["image_id"], r.get("score")
         if isinstance(image_id, bool) or not isinstance(image_id, (int, str)):
             raise ValueError(f"{p}: entry {i} 'image_id' must be an integer or a string, got {image_id!r:.40}")
-        if isinstance(image_id, int) and not 0 <= image_id < 2**53:
-            raise ValueError(f"{p}: entry {i} 'image_id' {image_id:.3g} is out of range (0 to 2^53)")
+        if isinstance(image_id, int) and not 0 <= image_id <= MAX_FRAME:
+            raise ValueError(f"{p}: entry {i} 'image_id' {image_id:.3g} is out of range (0 to {MAX_FRAME})")
         if score is not None and (isinstance(score, bool) or not isinstance(score, (int, float))):
             raise ValueError(f"{p}: entry {i} 'score' must be a number, got {score!r:.40}")
         by_image.setdefault(image_id, []).append((t, np.nan if score is None else float(score)))
@@ -215,8 +219,8 @@ def read_npz(path: str | Path) -> KeypointSequence:
         raise ValueError(f"{p}: 'frame_indices' must be distinct integers, one per frame")
     if not np.isin(f, indices).all():
         raise ValueError(f"{p}: 'frames' names frame {int(f[~np.isin(f, indices)][0])}, not in 'frame_indices'")
-    if np.any(indices < 0):
-        raise ValueError(f"{p}: frame numbers must be >= 0, got {int(indices.min())}")
+    if len(indices) and (indices.min() < 0 or indices.max() > MAX_FRAME):
+        raise ValueError(f"{p}: frame numbers must be 0 to {MAX_FRAME}, got {int(indices.min())}..{int(indices.max())}")
     fps = None
     if "fps" in arrays:
         v = arrays["fps"]
