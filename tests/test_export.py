@@ -416,3 +416,21 @@ def test_outputs_are_written_as_one_set(tmp_path, monkeypatch):
     assert main(args) == 0
     assert json.loads((out / "r.json").read_text())["format"] == "wtrack.tracks/1"
     assert sorted(p.name for p in (out / "bvh").iterdir()) == ["notes.txt", "person_0.bvh"]
+
+
+def test_a_killed_runs_temporaries_are_cleaned_up(tmp_path):
+    """Temporaries that a killed run (SIGKILL) left beside an output are removed by the next run writing it; fresh
+    ones (another run still writing) are left alone."""
+    import time
+
+    from wtrack.export.common import STALE_SECONDS, OutputSet
+
+    stale, fresh = tmp_path / ".r.abc123.json", tmp_path / ".r.def456.json"
+    stale.write_text("half")
+    fresh.write_text("half")
+    old = time.time() - 2 * STALE_SECONDS
+    os.utime(stale, (old, old))
+    with OutputSet() as files:
+        files.file(tmp_path / "r.json").write_text("{}")
+        files.commit()
+    assert not stale.exists() and fresh.exists() and (tmp_path / "r.json").read_text() == "{}"

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -58,6 +60,18 @@ def atomic_path(path: str | Path, suffix: str | None = None):
         raise
 
 
+STALE_SECONDS = 600.0
+"""Temporaries of an output older than this are a killed run's leftovers (SIGKILL leaves them): removed."""
+
+
+def remove_stale_temporaries(path: Path) -> None:
+    """Remove the temporaries an earlier, killed run left beside ``path`` (``.<stem>.*<suffix>``, older than
+    ``STALE_SECONDS``; a run still writing renews its own)."""
+    for old in path.parent.glob(f".{path.stem}.*{path.suffix}"):
+        if old.is_file() and time.time() - old.stat().st_mtime > STALE_SECONDS:
+            old.unlink(missing_ok=True)
+
+
 class OutputSet:
     """Outputs written as one set: each export writes into a temporary beside its final path, and only when every
     one succeeded are they all renamed into place (a failing USD export, say, leaves no new JSON either). A BVH
@@ -77,6 +91,7 @@ class OutputSet:
     def file(self, path: str | Path) -> Path:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(p)
         fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=p.suffix, dir=p.parent)
         os.close(fd)
         self._files.append((Path(tmp), p))
@@ -85,6 +100,9 @@ class OutputSet:
     def folder(self, path: str | Path, prefix: str = "person") -> Path:
         p = Path(path)
         p.mkdir(parents=True, exist_ok=True)
+        for old in p.glob(".wtrack.*"):
+            if old.is_dir() and time.time() - old.stat().st_mtime > STALE_SECONDS:
+                shutil.rmtree(old, ignore_errors=True)
         tmp = Path(tempfile.mkdtemp(prefix=".wtrack.", dir=p))
         self._folders.append((tmp, p, prefix))
         return tmp
