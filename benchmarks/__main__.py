@@ -5,6 +5,7 @@
     python -m benchmarks export [--persons 8] [--frames 3000]
     python -m benchmarks solve-kernels [--device cuda] [--slots 32,65536]
     python -m benchmarks speed [--device cuda] [--slots 1024,65536]    (also: python -m benchmarks)
+    python -m benchmarks soak [--frames 30000] [--persons 8]
 
 Every figure printed names the device it ran on; the NumPy/PyTorch baseline runs in the same process.
 """
@@ -45,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     pk = sub.add_parser("solve-kernels", help="ms per kernel of the tiled (GPU) solve")
     pk.add_argument("--device", default="cuda" if wp.is_cuda_available() else "cpu")
     pk.add_argument("--slots", default="32,65536")
+    so = sub.add_parser("soak", help="RSS and ms/frame over a long run with recording, and the export's peak")
+    so.add_argument("--frames", type=int, default=30000)
+    so.add_argument("--persons", default="8")
+    so.add_argument("--device", default="cpu")
     e = sub.add_parser("export", help="seconds to export USD/BVH/JSON")
     e.add_argument("--persons", default="8")
     e.add_argument("--frames", type=int, default=3000)
@@ -61,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
         bench_solve_kernels(args.device, [int(x) for x in args.slots.split(",")])
     elif args.what == "speed":
         bench_speed(args.device, [int(x) for x in args.slots.split(",")])
+    elif args.what == "soak":
+        from .soak import bench_soak
+
+        bench_soak(args.frames, persons[0], args.device)
     elif args.what == "export":
         from .export import bench_export  # needs usd-core, which a bare GPU machine may lack
 
