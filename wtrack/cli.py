@@ -97,23 +97,12 @@ def _self_calibration(args, camera, cfg, layout: str, keypoints):
     tracking; a video or webcam online, by the tracker. Returns the camera and the config to track with."""
     from .calibration import calibrate
     from .roles import LayoutRoles
-    from .skeleton import load_skeleton
 
     focal_unknown = not args.camera and args.fov is None
     if camera.sources is None and not args.camera:
         how = "default field of view" if focal_unknown else "--fov"
         camera.sources = {"fx": how, "fy": how, "cx": "image centre", "cy": "image centre"}
-    skeleton = load_skeleton(args.skeleton)
-    where = args.skeleton or "the human skeleton"
-    if layout not in skeleton.layouts:
-        raise UsageError(f"{where}: has no keypoint layout '{layout}' (has: {', '.join(skeleton.layouts)})")
-    if (
-        keypoints is not None
-        and len(keypoints)
-        and keypoints.frames[0].keypoints.shape[1] != len(skeleton.layouts[layout])
-    ):
-        raise UsageError(f"{where}: layout '{layout}' has {len(skeleton.layouts[layout])} keypoints, "
-                         f"{args.keypoints} has {keypoints.frames[0].keypoints.shape[1]}")  # fmt: skip
+    skeleton = _skeleton(args, layout, keypoints)
     roles = LayoutRoles.build(skeleton, layout)
     on = not camera.has_extrinsics and not args.no_calibration and len(roles.upright) >= 2
     if args.estimate_focal and not focal_unknown:
@@ -128,6 +117,21 @@ def _self_calibration(args, camera, cfg, layout: str, keypoints):
         return camera, cfg.replace(self_calibrate=False)
     print(f"wtrack: floor estimated from the whole input: {est.summary()}", file=sys.stderr)
     return est.camera(camera), cfg.replace(self_calibrate=False)
+
+
+def _skeleton(args, layout: str, keypoints):
+    """The skeleton to track with, checked against the input's layout (one line naming both when they differ)."""
+    from .skeleton import load_skeleton
+
+    skeleton = load_skeleton(args.skeleton)
+    where = args.skeleton or "the human skeleton"
+    if layout not in skeleton.layouts:
+        raise UsageError(f"{where}: has no keypoint layout '{layout}' (has: {', '.join(skeleton.layouts)})")
+    count = keypoints.frames[0].keypoints.shape[1] if keypoints is not None and len(keypoints) else None
+    if count is not None and count != len(skeleton.layouts[layout]):
+        raise UsageError(f"{where}: layout '{layout}' has {len(skeleton.layouts[layout])} keypoints, "
+                         f"{args.keypoints} has {count}")  # fmt: skip
+    return skeleton
 
 
 def _save_camera(camera, path: Path) -> None:
