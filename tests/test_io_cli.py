@@ -309,3 +309,20 @@ def test_non_finite_and_absurd_keypoints_are_missing(tmp_path, value):
 
     doc = json.loads(out.read_text(), parse_constant=refuse)
     assert len(doc["tracks"]) == 1 and len(doc["frames"]) == 20
+
+
+def test_no_cuda_warning_on_a_machine_without_a_driver():
+    """Importing wtrack and starting Warp prints no "Could not find or load the NVIDIA CUDA driver" line (where a
+    driver exists, Warp's messages are left alone)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", "import wtrack, warp; warp.init()"], capture_output=True, text=True)
+    assert out.returncode == 0 and "CUDA driver" not in out.stderr
+
+
+def test_every_option_has_help_text():
+    """Every option of every command says what it does in --help."""
+    from wtrack.cli import options_without_help
+
+    assert options_without_help() == []

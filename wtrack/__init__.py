@@ -5,6 +5,29 @@ import warp as _wp
 # A library should not print Warp's banner and module-load lines; lower wp.config.log_level to see them.
 _wp.config.log_level = max(_wp.config.log_level, _wp.LOG_WARNING)
 
+
+def _init_warp_quietly() -> None:
+    """Initialise Warp now; on a machine without an NVIDIA driver, without its C-level "Could not find or load the
+    NVIDIA CUDA driver" line (expected there, and printed on every run). With a driver, nothing is hidden."""
+    import ctypes.util
+    import os
+    import sys
+
+    if ctypes.util.find_library("cuda") is not None or not hasattr(os, "dup"):
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            _wp.init()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+_init_warp_quietly()
+
 from .batch import BatchTracker, track_batch  # noqa: E402
 from .camera import Camera  # noqa: E402
 from .config import Solver, TrackerConfig  # noqa: E402

@@ -265,9 +265,11 @@ def cmd_track(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    import tempfile
+
     from .demo import run_demo
 
-    out = Path(args.out_dir)
+    out = Path(args.out_dir) if args.out_dir else Path(tempfile.mkdtemp(prefix="wtrack_demo_"))
     device = _device(args.device)
     res = run_demo(out, frames=args.frames, device=device, preview=not args.no_preview, progress=not args.quiet)
     for line in res["summary"].lines():
@@ -280,6 +282,8 @@ def cmd_demo(args) -> int:
         f"  coverage {res['coverage'] * 100:.1f}% of fully visible person-frames, {res['id_switches']} identity "
         f"switches, {res['tracks']} tracks for {res['persons']} people"
     )
+    if res["pa_mpjpe_mm"] > res["mpjpe_mm"]:
+        print("  (PA-MPJPE can exceed MPJPE: the Procrustes alignment minimises squared errors, not their mean)")
     print(f"demo took {res['seconds']:.1f} s")
     return 0
 
@@ -347,6 +351,24 @@ def cmd_models(args) -> int:
     return 0
 
 
+def options_without_help(parser: argparse.ArgumentParser | None = None) -> list[str]:
+    """The options of any command that --help would show without a description (none should be)."""
+    parser = parser or build_parser()
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out += [f"{name} {'/'.join(a.option_strings) or a.dest}" for a in sub._actions
+                        if not a.help and not isinstance(a, argparse._HelpAction)]  # fmt: skip
+    return out
+
+
+def _eval_configs() -> list[str]:
+    from .eval.runner import CONFIGS
+
+    return list(CONFIGS)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wtrack", description="Multi-person 3D skeleton tracking from one camera.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -395,24 +417,26 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=cmd_track)
 
     d = sub.add_parser("demo", help="track a generated multi-person scene (no data or model needed)")
-    d.add_argument("--out-dir", default="wtrack_demo", help="where demo.usda, demo.json, demo_preview.mp4 go")
-    d.add_argument("--frames", type=int, default=240)
-    d.add_argument("--device", default="cpu")
-    d.add_argument("--no-preview", action="store_true")
-    d.add_argument("--quiet", action="store_true")
+    d.add_argument(
+        "--out-dir", help="where demo.usda, demo.json and demo_preview.mp4 go (default: a new temporary folder)"
+    )
+    d.add_argument("--frames", type=int, default=240, help="length of the generated scene (default 240, 8 s)")
+    d.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
+    d.add_argument("--no-preview", action="store_true", help="skip the preview video")
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=cmd_demo)
 
     b = sub.add_parser("batch", help="track many keypoint inputs side by side (one set of arrays, one launch)")
     b.add_argument("keypoints", nargs="+", help="OpenPose folders, COCO results .json or wtrack .npz files")
     b.add_argument("--out-dir", required=True, help="one <input name>.json per input goes here")
-    b.add_argument("--camera", metavar="CAM")
-    b.add_argument("--fov", type=float, metavar="DEG")
-    b.add_argument("--size", metavar="WxH")
-    b.add_argument("--fps", type=float)
-    b.add_argument("--height", type=float, metavar="M")
-    b.add_argument("--device", default="cpu")
-    b.add_argument("--preset", choices=["default", "paper"], default="default")
-    b.add_argument("--skeleton", metavar="FILE")
+    b.add_argument("--camera", metavar="CAM", help="camera.json or OpenCV calibration .yml for every input")
+    b.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view when there is no camera file")
+    b.add_argument("--size", metavar="WxH", help="frame size of the inputs (guessed when absent)")
+    b.add_argument("--fps", type=float, help="frame rate of the inputs (the input's, or 30)")
+    b.add_argument("--height", type=float, metavar="M", help="stature of every person [m]")
+    b.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
+    b.add_argument("--preset", choices=["default", "paper"], default="default", help="tracker settings")
+    b.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     b.set_defaults(func=cmd_batch)
 
     e = sub.add_parser("eval", help="accuracy on motion-capture scenes, configurations side by side")
@@ -422,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quick", action="store_true", help="2 scenes, 60 frames, realistic noise, 2 configurations")
     e.add_argument("--scenes", help="comma-separated: walk,salsa,cross4,enter6,crowd8,poses,hop,behind,occlude,return")
     e.add_argument("--noise", help="comma-separated: none,low,realistic")
-    e.add_argument("--configs", help="semicolon-separated configuration names")
+    e.add_argument("--configs", help="semicolon-separated configuration names: " + "; ".join(_eval_configs()))
     e.add_argument("--frames", type=int, help="frames per scene")
     e.add_argument(
         "--camera",
@@ -430,14 +454,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="what the tracker is told of each scene's camera (comma-separated; default full); without "
         "the extrinsics the floor is self-calibrated, without a focal length that too",
     )
-    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--quiet", action="store_true", help="no per-run lines, only the table")
     e.set_defaults(func=lambda a: __import__("wtrack.eval.runner", fromlist=["main"]).main(a))
 
     m = sub.add_parser("models", help="where compatible pose models come from; download one into the cache")
-    m.add_argument("action", nargs="?", choices=["list", "download"], default="list")
-    m.add_argument("url", nargs="?")
-    m.add_argument("--sha256")
-    m.add_argument("--name")
+    m.add_argument(
+        "action",
+        nargs="?",
+        choices=["list", "download"],
+        default="list",
+        help="list compatible models and their licences, or download one",
+    )
+    m.add_argument("url", nargs="?", help="with download: the model's URL (file:// works too)")
+    m.add_argument("--sha256", help="with download: the file's SHA-256, checked before it is kept")
+    m.add_argument("--name", help="with download: the file name in the cache")
     m.set_defaults(func=cmd_models)
     return parser
 
