@@ -326,3 +326,13 @@ def test_every_option_has_help_text():
     from wtrack.cli import options_without_help
 
     assert options_without_help() == []
+
+
+def test_first_run_says_kernels_are_compiling(tmp_path):
+    """A run that finds no compiled wtrack kernels in Warp's cache says it is compiling them (the first run sits
+    silent otherwise)."""
+    from wtrack.pipeline import kernels_cached
+
+    assert not kernels_cached(tmp_path)
+    (tmp_path / "wp_wtrack.kernels.fk_0123abc").mkdir()
+    assert kernels_cached(tmp_path)

@@ -109,6 +109,21 @@ class Progress:
             sys.stderr.write("\n")
 
 
+def kernels_cached(cache_dir: str | Path | None = None) -> bool:
+    """Whether Warp's kernel cache holds compiled wtrack kernels (else the first frames wait for compilation)."""
+    import warp as wp
+
+    d = Path(cache_dir or wp.config.kernel_cache_dir or _default_kernel_cache())
+    return d.is_dir() and any(p.name.startswith("wp_wtrack.kernels.") for p in d.iterdir())
+
+
+def _default_kernel_cache() -> Path:
+    import warp as wp
+
+    wp.init()  # sets the default cache path
+    return Path(wp.config.kernel_cache_dir)
+
+
 class Stop(KeyboardInterrupt):
     """SIGINT or SIGTERM while tracking: stop reading frames, then write what was tracked."""
 
@@ -203,6 +218,8 @@ def run(
         preview = PreviewWriter(outputs.preview, rec, size)
     summary = Summary()
     det_ms, fit_ms = [], []
+    if progress and not kernels_cached():
+        print("wtrack: compiling the kernels (first run only; about a minute on a small CPU)...", file=sys.stderr)
     bar = Progress(total, enabled=progress)
     ids: set[int] = set()
     try:
