@@ -102,34 +102,34 @@ def test_fuzz_npz(scene, tmp_path, capsys):
     assert zipfile.is_zipfile(base)
 
 
+def _fuzz_option(texts, tmp_path, capsys, kp, option: str, stem: str, suffix: str) -> None:
+    """Run ``wtrack track`` on good keypoints with each text as the file given to ``option``."""
+    for i, text in enumerate(texts):
+        p = tmp_path / f"{stem}{i}{suffix}"
+        p.write_text(text)
+        rc, last = _run(["track", "--keypoints", str(kp), option, str(p), "--out", str(tmp_path / "o.json")], capsys)
+        _check(rc, last, p.name)
+
+
 def test_fuzz_camera_files(scene, tmp_path, capsys):
     """Mutated camera.json and OpenCV YAML calibrations: clean exits only."""
     kp = tmp_path / "kp.npz"
     write_npz(kp, scene.frames, fps=30.0)
-    doc = scene.camera.to_dict()
-    for i, text in enumerate(json_mutants(doc, CASES, seed=4)):
-        p = tmp_path / f"cam{i}.json"
-        p.write_text(text)
-        rc, last = _run(["track", "--keypoints", str(kp), "--camera", str(p), "--out", str(tmp_path / "o.json")],
-                        capsys)  # fmt: skip
-        _check(rc, last, p.name)
+    _fuzz_option(json_mutants(scene.camera.to_dict(), CASES, seed=4), tmp_path, capsys, kp, "--camera", "cam", ".json")
     c = scene.camera
     yaml = ("%YAML:1.0\n---\nimage_width: 1280\nimage_height: 720\ncamera_matrix: !!opencv-matrix\n   rows: 3\n"
             f"   cols: 3\n   dt: d\n   data: [ {c.fx}, 0., {c.cx}, 0., {c.fy}, {c.cy}, 0., 0., 1. ]\n"
             "distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
             "   data: [ 0., 0., 0., 0., 0. ]\n")  # fmt: skip
     rng = np.random.default_rng(5)
+    texts = []
     for i in range(CASES):
         if i % 2:
             pos = int(rng.integers(len(yaml)))
-            text = yaml[:pos] + str(rng.choice(list("[]:,-!%\n x9"))) + yaml[pos + 1 :]
+            texts.append(yaml[:pos] + str(rng.choice(list("[]:,-!%\n x9"))) + yaml[pos + 1 :])
         else:
-            text = yaml[: int(rng.integers(len(yaml)))]
-        p = tmp_path / f"cam{i}.yml"
-        p.write_text(text)
-        rc, last = _run(["track", "--keypoints", str(kp), "--camera", str(p), "--out", str(tmp_path / "o.json")],
-                        capsys)  # fmt: skip
-        _check(rc, last, p.name)
+            texts.append(yaml[: int(rng.integers(len(yaml)))])
+    _fuzz_option(texts, tmp_path, capsys, kp, "--camera", "cam", ".yml")
 
 
 def test_fuzz_skeleton_files(scene, tmp_path, capsys):
@@ -139,12 +139,7 @@ def test_fuzz_skeleton_files(scene, tmp_path, capsys):
     from importlib import resources
 
     doc = json.loads((resources.files("wtrack") / "data" / "skeletons" / "human26.json").read_text())
-    for i, text in enumerate(json_mutants(doc, CASES, seed=6)):
-        p = tmp_path / f"sk{i}.json"
-        p.write_text(text)
-        rc, last = _run(["track", "--keypoints", str(kp), "--skeleton", str(p), "--out", str(tmp_path / "o.json")],
-                        capsys)  # fmt: skip
-        _check(rc, last, p.name)
+    _fuzz_option(json_mutants(doc, CASES, seed=6), tmp_path, capsys, kp, "--skeleton", "sk", ".json")
 
 
 @pytest.mark.parametrize("args", [["--fps", "inf"], ["--fps", "nan"], ["--fov", "0"], ["--fov", "nan"],

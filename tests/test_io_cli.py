@@ -220,7 +220,7 @@ def _bad_cases(tmp_path, scene):
     kp = ["track", "--keypoints"]
     return {
         "missing_path": (kp + [str(tmp_path / "nope")], "no such file"),
-        "malformed_json": (kp + [str(bad_json)], "malformed JSON"),
+        "malformed_json": (kp + [str(bad_json)], "not valid JSON"),
         "wrong_keypoint_count": (kp + [str(wrong_count)], "20 keypoints"),
         "video_cannot_open": (
             ["track", str(not_video), "--model", str(yolo_pose_model(tmp_path / "y.onnx", [(32, 32, 30, 0.9)]))],

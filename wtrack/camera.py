@@ -5,7 +5,6 @@ Camera frame: OpenCV (x right, y down, z forward). ``x_cam = R @ x_world + t``.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,6 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .files import load_json
 from .kernels.projection import DEPTH_MIN
 
 MIN_FOCAL_PX, MAX_FOCAL_PX = 1.0, 1.0e7
@@ -125,13 +125,7 @@ class Camera:
     def load(cls, path: str | Path) -> Camera:
         """Read a camera.json file (see DESIGN/README for the fields)."""
         p = Path(path)
-        try:
-            doc = json.loads(p.read_text())
-        except OSError as e:
-            raise ValueError(f"{p}: cannot read camera file: {e.strerror or e}") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON: {e.msg} at line {e.lineno}") from None
-        return cls.from_dict(doc, str(p))
+        return cls.from_dict(load_json(p, "camera file"), str(p))
 
     def to_dict(self) -> dict:
         d = {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import load_json
 from .kernels.types import DofKind
 
 DOF_TYPES = {"free": 6, "ball": 3, "hinge": 1, "fixed": 0}
@@ -230,16 +231,7 @@ def load_skeleton(source: str | Path | dict | None = None) -> Skeleton:
             raise ValueError(f"unknown skeleton '{source}' (shipped: {', '.join(known)}; or give a .json path)")
         return _parse(json.loads(shipped.read_text()), f"{source}.json")
     path = str(text_path)
-    if text_path.exists() and not text_path.is_file():  # a FIFO would block, a folder is not a file
-        raise ValueError(f"{path}: not a regular skeleton file")
-    try:
-        doc = json.loads(text_path.read_text())
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read skeleton file: {e.strerror or e}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a text (JSON) skeleton file") from None
+    doc = load_json(text_path, "skeleton file")
     try:
         return _parse(doc, path)
     except ValueError:

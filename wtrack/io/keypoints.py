@@ -8,7 +8,6 @@
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import load_json
 from ..types import Detections
 
 OPENPOSE_LAYOUTS = {25: "body25", 18: "coco18"}
@@ -44,17 +44,6 @@ class KeypointSequence:
 
     def __len__(self) -> int:
         return len(self.frames)
-
-
-def _load_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read: {e.strerror or e}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: malformed JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a text (JSON) file") from None
 
 
 def _triples(values, path: Path, what: str) -> np.ndarray:
@@ -86,7 +75,7 @@ def read_openpose(folder: str | Path) -> KeypointSequence:
     files.sort()
     frames, layout, K = [], None, None
     for index, p in files:
-        doc = _load_json(p)
+        doc = load_json(p, "keypoint file")
         people = doc.get("people") if isinstance(doc, dict) else None
         if not isinstance(people, list):
             raise ValueError(f"{p}: expected an object with a 'people' list")
@@ -123,7 +112,7 @@ def read_openpose(folder: str | Path) -> KeypointSequence:
 def read_coco_results(path: str | Path) -> KeypointSequence:
     """Read a COCO keypoint results file (17 keypoints); frames are the image ids (integers) or their order."""
     p = Path(path)
-    doc = _load_json(p)
+    doc = load_json(p, "keypoint file")
     if isinstance(doc, dict) and "annotations" in doc:
         doc = doc["annotations"]
     if not isinstance(doc, list):
