@@ -4,8 +4,12 @@
     E_FIT = Σ_k w_k · exp(−‖Φ(f_k(θ)) − j_k‖² / σ²)            (Eq. 5; w_k the detector confidence)
     E_L   = Σ_d (max(0, θ_d − hi_d) + min(0, θ_d − lo_d))²      (joint limits) [rad²]
     E_A   = Σ_d s_d · (θ_d − θ̂_d)²                              (smoothness against the motion prediction θ̂)
-    E_P   = Σ_d prior_d · θ_d²                                   (a pull to the rest pose; not in the paper)
+    E_P   = Σ_d prior_d · θ_d² + min_k [δ_kᵀ P_k δ_k + c_k]         (pose prior; not in the paper)
     E_F   = Σ_feet min(0, h_k)²,  E_C = h_low²                    (floor: feet not below it, the lowest on it)
+
+E_P's first sum pulls DOFs toward the rest pose; the second is the learned Gaussian-mixture prior over the DOFs it
+covers (δ_k = θ − μ_k; :mod:`wtrack.prior`), its weight folded into P_k and c_k; the best component k is taken at
+every evaluation and the step is the exact Gauss–Newton step of that quadratic.
 
 E_F and E_C (not in the paper) act where a floor is known: h_k is a foot keypoint's height above the floor minus its
 height when standing [m], and h_low the lowest of them. E also subtracts w_F·E_F + w_C·E_C.
@@ -58,6 +62,41 @@ def person_dof_terms(p: int, d: int, model: ModelArrays, inputs_in: PersonInputs
     """:func:`dof_terms` of DOF d of person p."""
     return dof_terms(dof_in[p, d], inputs_in.dof_pred[p, d], model.dof_lower[d], model.dof_upper[d],
                      inputs_in.smooth_w[p] * model.dof_smooth[d], w_pose * model.dof_prior[d], w_limit)  # fmt: skip
+
+
+@wp.func
+def prior_component(p: int, model: ModelArrays, dof_in: wp.array2d(dtype=float)) -> wp.vec2:
+    """(k, cost) of the learned pose prior's best component at person p's pose: min_k δ_kᵀP_kδ_k + c_k.
+
+    k = -1 and cost 0 where the model has no learned prior. Costs n²/2 multiply-adds per component (n covered DOFs).
+    """
+    best = int(-1)  # noqa: UP018 (a dynamic Warp variable)
+    low = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    n = model.prior_dof.shape[0]
+    for k in range(model.prior_const.shape[0]):
+        c = model.prior_const[k]
+        for i in range(n):
+            a = model.prior_dof[i]
+            da = dof_in[p, a] - model.prior_mean[k, a]
+            acc = 0.5 * model.prior_prec[k, a, a] * da
+            for j in range(i):
+                b = model.prior_dof[j]
+                acc += model.prior_prec[k, a, b] * (dof_in[p, b] - model.prior_mean[k, b])
+            c += 2.0 * da * acc
+        if best < 0 or c < low:
+            best = k
+            low = c
+    return wp.vec2(float(best), low)
+
+
+@wp.func
+def prior_gradient_row(p: int, k: int, a: int, model: ModelArrays, dof_in: wp.array2d(dtype=float)) -> float:
+    """½ ∂E_P/∂θ_a of the learned prior's component k: (P_k δ_k)_a (0 for a DOF the prior does not cover)."""
+    g = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    for j in range(model.prior_dof.shape[0]):
+        b = model.prior_dof[j]
+        g += model.prior_prec[k, a, b] * (dof_in[p, b] - model.prior_mean[k, b])
+    return g
 
 
 @wp.func
@@ -117,9 +156,9 @@ def keypoint_residual(p: int, k: int, model: ModelArrays, inputs_in: PersonInput
 @wp.func
 def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float),
                      kin_in: Kinematics, w_limit: float, w_pose: float, w_floor: float, w_contact: float,
-                     r2_out: wp.array2d(dtype=float)) -> float:  # fmt: skip
-    """Squared reprojection errors [px²] into r2_out[p]; returns the σ-independent part of the cost
-    w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C."""
+                     r2_out: wp.array2d(dtype=float)) -> wp.vec2:  # fmt: skip
+    """Squared reprojection errors [px²] into r2_out[p]; returns (the σ-independent part of the cost
+    w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C, the learned prior's best component k or -1)."""
     lowest = lowest_contact(p, model, inputs_in, kin_in)
     prior = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for k in range(model.kp_joint.shape[0]):
@@ -130,7 +169,8 @@ def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in
             prior += contact_weight(h, k == lowest, w_floor, w_contact) * h * h
     for d in range(dof_in.shape[1]):
         prior += person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)[0]
-    return prior
+    learned = prior_component(p, model, dof_in)
+    return wp.vec2(prior + learned[1], learned[0])
 
 
 @wp.func
@@ -232,6 +272,15 @@ def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: Pers
         t = person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)
         hess_out[p, d, d] = hess_out[p, d, d] + t[2]
         grad_out[p, d] = grad_out[p, d] + t[1]
+    k = int(prior_component(p, model, dof_in)[0])
+    if k >= 0:
+        # The best component's quadratic: ½∇ = P_k δ_k, ½∇² = P_k (dense over the covered DOFs, ascending).
+        for i in range(model.prior_dof.shape[0]):
+            a = model.prior_dof[i]
+            grad_out[p, a] = grad_out[p, a] + prior_gradient_row(p, k, a, model, dof_in)
+            for j in range(i + 1):
+                b = model.prior_dof[j]
+                hess_out[p, a, b] = hess_out[p, a, b] + model.prior_prec[k, a, b]
 
 
 @wp.kernel
@@ -242,7 +291,7 @@ def _energy(model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtyp
     if inputs_in.active[p] == 0:
         return
     fk_person(p, model, inputs_in, dof_in, kin_out)
-    prior = person_residuals(p, model, inputs_in, dof_in, kin_out, w_limit, w_pose, w_floor, w_contact, r2_out)
+    prior = person_residuals(p, model, inputs_in, dof_in, kin_out, w_limit, w_pose, w_floor, w_contact, r2_out)[0]
     f = fit_total(p, inputs_in.sigma[p], inputs_in.obs_w, r2_out) + prior
     energy_out[p] = weight_total(p, inputs_in.obs_w) - f
 

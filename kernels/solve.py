@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .energy import normal_equations
+from .energy import normal_equations, prior_component
 from .fk import fk_person, forward_kinematics
 from .lm import DAMPING_ABS, lm_evaluate, lm_finish
 from .solve_tiled import BLOCK, TILE, evaluate_kernel, normal_solve_kernel, weighted_rows_kernel
@@ -62,6 +62,7 @@ def make_scratch(model: Model, capacity: int, device: wp.context.Devicelike, imp
     z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=device)  # noqa: E731
     s = LMScratch()
     s.best, s.step, s.grad = z((P, D)), z((P, T)), z((P, T))
+    s.prior_k = z(P, int)
     s.hess = z((P, T, T))
     s.chol = z((0 if tiled else P, T, T))
     s.rows = z((P, C), wp.vec2)
@@ -139,6 +140,12 @@ def _linearize_thread(w_limit: float, w_pose: float, w_floor: float, w_contact: 
                      sc.rows, sc.hess, sc.grad)  # fmt: skip
 
 
+@wp.kernel
+def _prior_component_kernel(model: ModelArrays, dof_in: wp.array2d(dtype=float), prior_k_out: wp.array(dtype=int)):
+    p = wp.tid()
+    prior_k_out[p] = int(prior_component(p, model, dof_in)[0])
+
+
 def _check(model: Model, data: Data, scratch: SolveScratch) -> None:
     if scratch.capacity != data.person_capacity:
         raise ValueError(f"scratch holds {scratch.capacity} slots, data {data.person_capacity}: make_scratch again")
@@ -181,7 +188,8 @@ def _tiled_linearize(model: Model, data: Data, params: SolveParams, scratch: Sol
               outputs=[scratch.arrays], device=dev)  # fmt: skip
     sc = scratch.arrays
     wp.launch_tiled(normal_solve_kernel, dim=[data.person_capacity],
-                    inputs=[data.inputs.active, sc.accept, sc.lam, sc.jw, sc.rw, sc.prior_h, sc.prior_g, sc.eye],
+                    inputs=[data.inputs.active, sc.accept, sc.lam, sc.jw, sc.rw, sc.prior_h, sc.prior_g, sc.eye,
+                            sc.prior_k, model.arrays.prior_prec],
                     outputs=[sc.hess, sc.grad, sc.step], block_dim=BLOCK, device=dev)  # fmt: skip
 
 
@@ -200,6 +208,8 @@ def linearize(model: Model, data: Data, params: SolveParams, scratch: SolveScrat
                   outputs=[data.kin, sc], device=data.device)  # fmt: skip
         return
     forward_kinematics(model, data)
+    wp.launch(_prior_component_kernel, dim=data.person_capacity, inputs=[model.arrays, data.dof],
+              outputs=[sc.prior_k], device=data.device)  # fmt: skip
     wp.copy(sc.sigma_lin, data.inputs.sigma)
     sc.accept.fill_(1)
     _tiled_linearize(model, data, params, scratch)

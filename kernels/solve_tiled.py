@@ -18,7 +18,14 @@ from __future__ import annotations
 
 import warp as wp
 
-from .energy import contact_height, contact_weight, keypoint_linearisation, lowest_contact, person_dof_terms
+from .energy import (
+    contact_height,
+    contact_weight,
+    keypoint_linearisation,
+    lowest_contact,
+    person_dof_terms,
+    prior_gradient_row,
+)
 from .jacobian import keypoint_rows
 from .lm import DAMPING_ABS, lm_evaluate, lm_finish
 from .projection import keypoint_world, project_jacobian_u, project_jacobian_v
@@ -58,7 +65,10 @@ def weighted_rows_kernel(w_limit: float, w_pose: float, w_floor: float, w_contac
         d = t - K
         terms = person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)
         sc.prior_h[p, d] = terms[2]
-        sc.prior_g[p, d] = terms[1]
+        g = terms[1]
+        if sc.prior_k[p] >= 0:  # the learned prior's gradient row; its Hessian block is added by the solve
+            g += prior_gradient_row(p, sc.prior_k[p], d, model, dof_in)
+        sc.prior_g[p, d] = g
         return
     x = keypoint_world(p, t, model, inputs_in, kin_in)
     lin = keypoint_linearisation(p, t, x, sc.sigma_lin[p], inputs_in)
@@ -92,7 +102,8 @@ def _damp(h: float, e: float, lam: float) -> float:
 def normal_solve_kernel(active: wp.array(dtype=int), accept_in: wp.array(dtype=int), lam_in: wp.array(dtype=float),
                         jw_in: wp.array3d(dtype=float), rw_in: wp.array2d(dtype=float),
                         prior_h_in: wp.array2d(dtype=float), prior_g_in: wp.array2d(dtype=float),
-                        eye_in: wp.array2d(dtype=float), hess_out: wp.array3d(dtype=float),
+                        eye_in: wp.array2d(dtype=float), prior_k_in: wp.array(dtype=int),
+                        prior_prec_in: wp.array3d(dtype=float), hess_out: wp.array3d(dtype=float),
                         grad_out: wp.array2d(dtype=float), step_out: wp.array2d(dtype=float)):  # fmt: skip
     # The LMScratch arrays one by one: tile loads take arrays, not struct members.
     p = wp.tid()
@@ -107,6 +118,9 @@ def normal_solve_kernel(active: wp.array(dtype=int), accept_in: wp.array(dtype=i
         r = wp.tile_reshape(wp.tile_load(rw_in[p], shape=TILE), shape=(TILE, 1))
         wp.tile_matmul(Jt, r, g)
         h = wp.tile_diag_add(h, wp.tile_load(prior_h_in[p], shape=TILE))
+        k = prior_k_in[p]
+        if k >= 0:
+            h = h + wp.tile_load(prior_prec_in[k], shape=(TILE, TILE))
         g = g + wp.tile_reshape(wp.tile_load(prior_g_in[p], shape=TILE), shape=(TILE, 1))
         wp.tile_store(hess_out[p], h)
         wp.tile_store(grad_out[p], wp.tile_reshape(g, shape=(TILE,)))

@@ -48,6 +48,12 @@ class ModelArrays:
     scale), -1 after the end, [K, C] int. kp_chain_joint: the joint of each chain entry, [K, C] int.
     kp_contact_row: for the keypoints that touch the floor when the object stands (feet), their row in the tiled
     solver's residual stack (2K, 2K + 1, ...), -1 for the others, [K] int.
+
+    The learned pose prior (a Gaussian mixture, :mod:`wtrack.prior`; K_P = 0 components where there is none):
+    prior_dof: the DOFs it covers, ascending, [n] int. prior_mean: component means in DOF space [rad], [K_P, D]
+    (0 outside prior_dof). prior_prec: precisions times the prior's weight, in DOF space [1/rad²],
+    [K_P, T, T] with T = max(D, 64) (zero-padded, so a 64-wide tile loads it; 0 outside prior_dof). prior_const:
+    each component's constant c_k times the weight, [K_P].
     """
 
     joint_parent: wp.array(dtype=int)
@@ -64,6 +70,14 @@ class ModelArrays:
     kp_chain_dof: wp.array2d(dtype=int)
     kp_chain_joint: wp.array2d(dtype=int)
     kp_contact_row: wp.array(dtype=int)
+    prior_dof: wp.array(dtype=int)
+    prior_mean: wp.array2d(dtype=float)
+    prior_prec: wp.array3d(dtype=float)
+    prior_const: wp.array(dtype=float)
+
+
+PRIOR_TILE = 64
+"""Padded size of ``prior_prec`` (the tiled solver's tile size)."""
 
 
 @wp.struct
@@ -114,7 +128,8 @@ class Kinematics:
 class LMScratch:
     """Solver scratch, [P, ...] (T ≥ D is the padded system size: D per thread, the tile size with tiles).
 
-    best: best pose so far [P, D]. step: the last solved step [P, T]. grad: g = ½∇F [P, T]. hess: H [P, T, T]
+    best: best pose so far [P, D]. prior_k: the pose prior's component at the best pose [P] int. step: the last
+    solved step [P, T]. grad: g = ½∇F [P, T]. hess: H [P, T, T]
     (lower triangle per thread, full with tiles). chol: its Cholesky factor (per thread only, else [0, T, T]).
     rows: a keypoint's compact Jacobian rows [P, C] vec2. kp_r2 / best_r2: squared reprojection errors [px²] at the
     candidate and at the best pose [P, K]. lam: damping λ [P]. prior_best: the best pose's σ-independent cost [P].
@@ -124,6 +139,7 @@ class LMScratch:
     """
 
     best: wp.array2d(dtype=float)
+    prior_k: wp.array(dtype=int)
     step: wp.array2d(dtype=float)
     grad: wp.array2d(dtype=float)
     hess: wp.array3d(dtype=float)
@@ -293,10 +309,14 @@ def make_model(
     dof_prior: np.ndarray | None = None,
     joint_scale_dof: np.ndarray | None = None,
     kp_contact: np.ndarray | None = None,
+    pose_prior: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     device: wp.context.Devicelike = None,
 ) -> Model:
     """Build a Model on ``device`` from NumPy arrays (shapes as in :class:`ModelArrays`; ``kp_contact``: which
-    keypoints touch the floor when standing, [K] bool)."""
+    keypoints touch the floor when standing, [K] bool).
+
+    ``pose_prior``: (dof indices [n], means [K_P, n] [rad], weighted precisions [K_P, n, n], weighted constants
+    [K_P]) of a Gaussian-mixture pose prior, or None."""
     parent = np.asarray(joint_parent, dtype=np.int32)
     if parent.ndim != 1 or parent[0] != -1 or np.any(parent[1:] >= np.arange(1, len(parent))):
         raise ValueError("joint_parent must be 1-D, topological, with parent[0] == -1")
@@ -329,6 +349,23 @@ def make_model(
     m.kp_chain_joint = arr(chain_joint, wp.int32)
     contact = np.zeros(len(kpj), bool) if kp_contact is None else np.asarray(kp_contact, bool)
     m.kp_contact_row = arr(np.where(contact, 2 * len(kpj) + np.cumsum(contact) - 1, -1), wp.int32)
+    T = max(D, PRIOR_TILE)
+    if pose_prior is None:
+        idx, mean, prec, const = np.zeros(0, np.int32), np.zeros((0, D)), np.zeros((0, T, T)), np.zeros(0)
+    else:
+        idx = np.asarray(pose_prior[0], np.int32)
+        if np.any(np.diff(idx) <= 0) or (len(idx) and (idx[0] < 0 or idx[-1] >= D)):
+            raise ValueError("pose_prior DOF indices must be ascending and within the DOFs")
+        Kp = len(pose_prior[3])
+        mean = np.zeros((Kp, D))
+        mean[:, idx] = pose_prior[1]
+        prec = np.zeros((Kp, T, T))
+        prec[:, idx[:, None], idx[None, :]] = pose_prior[2]
+        const = np.asarray(pose_prior[3])
+    m.prior_dof = arr(idx, wp.int32)
+    m.prior_mean = arr(np.asarray(mean, np.float32).reshape(-1, D), wp.float32)
+    m.prior_prec = arr(np.asarray(prec, np.float32).reshape(-1, T, T), wp.float32)
+    m.prior_const = arr(np.asarray(const, np.float32), wp.float32)
     return Model(m, len(parent), D, len(kpj), chain_dof.shape[1], int(contact.sum()))
 
 

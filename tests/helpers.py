@@ -8,6 +8,7 @@ from wtrack.kernels import make_data
 
 from wtrack import load_skeleton
 from wtrack.model import build_model, person_offsets
+from wtrack.prior import load_prior
 
 CAMERA = np.array([1000.0, 1010.0, 640.0, 360.0], dtype=np.float32)  # fx, fy, cx, cy [px]
 FACING_CAMERA = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)  # x, y, z, w: body up (+y) to camera −y
@@ -22,11 +23,14 @@ def random_pose(skel, rng: np.random.Generator, depth: float = 3.0, spread: floa
     return dof
 
 
-def batch(persons: int, layout: str = "body25", seed: int = 0, device: str = "cpu", w_pose: float = 0.0):
-    """(skeleton, model, data, heights) with ``persons`` active random persons."""
+def batch(persons: int, layout: str = "body25", seed: int = 0, device: str = "cpu", w_pose: float = 0.0,
+          w_prior: float = 0.0):  # fmt: skip
+    """(skeleton, model, data, heights) with ``persons`` active random persons; ``w_prior`` > 0 adds the skeleton's
+    learned pose prior at that weight."""
     skel = load_skeleton()
     rng = np.random.default_rng(seed)
-    model = build_model(skel, layout, w_pose=w_pose, device=device)
+    prior = load_prior(skel.pose_prior) if w_prior > 0 else None
+    model = build_model(skel, layout, w_pose=w_pose, pose_prior=prior, w_prior=w_prior, device=device)
     data = make_data(model, persons, device=device)
     heights = rng.uniform(1.5, 1.95, persons)
     bones, kps = person_offsets(skel, layout, heights)

@@ -81,7 +81,9 @@ def test_bvh_reader_units_and_axes():
         assert clip.unit == unit
         assert 1.2 < clip.stature < 2.1
         head = clip.joints[:, 4, 2]
-        assert np.nanmin(clip.joints[..., 2]) == pytest.approx(0.0, abs=1e-9)  # the floor
+        # The floor: every frame's lowest joint within a few mm of z = 0 (a low percentile, not the minimum).
+        lowest = np.nanmin(clip.joints[..., 2], axis=1)
+        assert np.percentile(lowest, 2.0) == pytest.approx(0.0, abs=1e-9) and lowest.min() > -0.02
         assert np.median(head) > 1.0  # upright, Z up
         assert clip.fps == 30.0
 

@@ -68,7 +68,7 @@ def test_projection_matches_opencv():
 
 
 IMPLEMENTATIONS = ("thread", "tiled")
-W_LIMIT, W_POSE, W_FLOOR, W_CONTACT = 0.3, 0.7, 400.0, 30.0
+W_LIMIT, W_POSE, W_FLOOR, W_CONTACT, W_PRIOR = 0.3, 0.7, 400.0, 30.0, 0.01
 UP = np.array([0.0, -1.0, 0.0])  # the floor's up: camera −y
 FOOT_HEIGHT = 0.05  # [m] above the floor when standing
 
@@ -76,7 +76,7 @@ FOOT_HEIGHT = 0.05  # [m] above the floor when standing
 def _energy_problem(seed=1):
     """Three persons with noisy, partly missing observations, a prediction off the pose and violated limits, so
     that every term of the energy is active."""
-    skel, model, data, _ = batch(3, layout="body25", seed=seed, w_pose=1.0)
+    skel, model, data, _ = batch(3, layout="body25", seed=seed, w_pose=1.0, w_prior=W_PRIOR)
     rng = np.random.default_rng(seed)
     forward_kinematics(model, data)
     project_keypoints(model, data)
@@ -105,7 +105,7 @@ def _energy_problem(seed=1):
 
 class Float64Cost:
     """The cost F = Σ w(1 − exp(−r²/σ²)) + w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C of one person, in
-    float64 NumPy."""
+    float64 NumPy; E_P includes the learned prior, min_k (θ − μ_k)ᵀ P_k (θ − μ_k) + c_k."""
 
     def __init__(self, skel, model, data, p):
         a = {k: v.numpy().astype(np.float64) for k, v in data.arrays().items()}
@@ -120,6 +120,17 @@ class Float64Cost:
         self.contact = np.nonzero(m.kp_contact_row.numpy() >= 0)[0]
         self.floor, self.foot_height = a["inputs.floor"][p], a["inputs.kp_floor"][p][self.contact]
         assert len(self.contact) >= 2
+        D = len(self.dof)
+        self.gmm_mean = m.prior_mean.numpy().astype(np.float64)
+        self.gmm_prec = m.prior_prec.numpy().astype(np.float64)[:, :D, :D]
+        self.gmm_const = m.prior_const.numpy().astype(np.float64)
+        assert len(self.gmm_const) > 1  # the learned prior is in the problem
+
+    def learned_prior(self, dof):
+        """(cost, best component) of the learned prior."""
+        d = dof - self.gmm_mean
+        costs = np.einsum("ki,kij,kj->k", d, self.gmm_prec, d) + self.gmm_const
+        return costs.min(), int(costs.argmin())
 
     def residuals(self, dof):
         return _np_keypoints_px(self.skel, "body25", dof, *self.geom) - self.obs
@@ -142,7 +153,8 @@ class Float64Cost:
         r2 = np.sum(self.residuals(dof) ** 2, axis=1)
         h = self.foot_heights(dof)
         floor = np.sum(self.foot_weights(h) * h * h)
-        return np.sum(self.w * (1 - np.exp(-r2 / self.sigma**2))) + np.sum(self.dof_terms(dof)) + floor
+        fit = np.sum(self.w * (1 - np.exp(-r2 / self.sigma**2)))
+        return fit + np.sum(self.dof_terms(dof)) + floor + self.learned_prior(dof)[0]
 
     def gauss_newton(self):
         """(½∇F by central differences, H = Σ ω JᵀJ + the DOF terms' ½ second derivatives) at the pose."""
@@ -163,7 +175,8 @@ class Float64Cost:
         h = self.foot_heights(self.dof)
         assert (h < 0).any() and (h > 0).any()  # penetration and contact both active
         floor = foot_jac.T @ (self.foot_weights(h)[:, None] * foot_jac)
-        return half_grad, jac.T @ (omega[:, None] * jac) + np.diag(diag) + floor
+        gmm = self.gmm_prec[self.learned_prior(self.dof)[1]]
+        return half_grad, jac.T @ (omega[:, None] * jac) + np.diag(diag) + floor + gmm
 
 
 def test_energy_is_the_cost_the_solvers_minimise():

@@ -50,7 +50,8 @@ def test_zero_noise_recovers_joints_and_root():
     scene = make_scene(persons, 40, layout="body25", seed=3)
     # The temporal, pose and floor priors trade bias for variance; with exact input they only add bias (the
     # synthetic walkers' feet sink 1.7 cm into the floor), so they are off.
-    result, _ = _run(scene, TrackerConfig(w_smooth=0.0, w_pose=0.0, w_floor=0.0, w_contact=0.0), give_sizes=True)
+    cfg = TrackerConfig(w_smooth=0.0, w_pose=0.0, w_prior=0.0, w_floor=0.0, w_contact=0.0)
+    result, _ = _run(scene, cfg, give_sizes=True)
     rel, root, _ = _errors(scene, result)
     assert set(rel) == {0, 1, 2}
     for pid in rel:
@@ -244,7 +245,8 @@ def test_lens_distortion_is_removed_before_fitting():
     errs = {}
     for name, cam in (("pinhole", base), ("distorted", distorted)):
         scene = make_scene(persons, 20, camera=cam, layout="body25", seed=8)
-        result, _ = _run(scene, TrackerConfig(w_smooth=0.0, w_pose=0.0, w_floor=0.0, w_contact=0.0), give_sizes=True)
+        cfg = TrackerConfig(w_smooth=0.0, w_pose=0.0, w_prior=0.0, w_floor=0.0, w_contact=0.0)
+        result, _ = _run(scene, cfg, give_sizes=True)
         rel, _, _ = _errors(scene, result)
         errs[name] = np.mean(rel[0]) * 1e3
     assert errs["distorted"] <= ROOT_REL_TOL_MM

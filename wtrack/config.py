@@ -25,12 +25,17 @@ class TrackerConfig:
     """Weight w_L of the joint-limit term E_L (paper: 0.1)."""
     w_smooth: float | None = None
     """Weight w_A of the smoothness term E_A against the constant-velocity prediction (paper: 0.05); None takes
-    the skeleton file's suggestion (human: 0.5), else 0.5."""
+    the skeleton file's suggestion (human: 1.0, chosen on wtrack eval with the learned prior), else 0.5."""
     w_pose: float | None = None
     """Weight w_P of a pull of every joint angle (and the root's tilt) toward the rest pose (not in the paper: 0
     there). It keeps weakly observed angles (depth-ambiguous bends, twists) from drifting under detector noise and
     from absorbing bone-length mismatch as depth tilt. None takes the skeleton file's suggestion (human: 1.0; the
     hand and robot-arm examples: 0.1), else 1.0."""
+    pose_prior: str | None = None
+    """Learned pose prior (a Gaussian mixture over joint angles, :mod:`wtrack.prior`): a prior file, ``"none"`` for
+    the pull toward the rest pose alone, or None for the one the skeleton file names (human: trained on CMU)."""
+    w_prior: float = 0.01
+    """Weight of the learned prior's energy (its negative log-likelihood ×2) against the fit term."""
     adapt_segments: bool = True
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table
@@ -126,6 +131,7 @@ class TrackerConfig:
             "lost_velocity_decay": 0 <= self.lost_velocity_decay <= 1,
             "velocity_damping": 0 <= self.velocity_damping <= 1,
             "w_pose": self.w_pose is None or self.w_pose >= 0,
+            "w_prior": self.w_prior >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -143,6 +149,7 @@ class TrackerConfig:
             w_limit=0.1,
             w_smooth=0.05,
             w_pose=0.0,
+            pose_prior="none",
             adapt_segments=False,
             velocity_damping=1.0,
             alpha=0.5,

@@ -75,6 +75,8 @@ class Skeleton:
     sources: dict = field(default_factory=dict)
     tracking: dict = field(default_factory=dict)
     """Suggested tracker settings for this object (``w_pose``, ``w_smooth``); TrackerConfig values override."""
+    pose_prior: str = ""
+    """Path of the learned pose prior the skeleton file names (``"pose_prior"``, relative to the file), or ""."""
 
     # ---- sizes -------------------------------------------------------------------------------------------------
     @property
@@ -229,11 +231,11 @@ def load_skeleton(source: str | Path | dict | None = None) -> Skeleton:
         if not shipped.is_file():
             known = sorted(p.name[:-5] for p in (resources.files("wtrack") / "data" / "skeletons").iterdir())
             raise ValueError(f"unknown skeleton '{source}' (shipped: {', '.join(known)}; or give a .json path)")
-        return _parse(json.loads(shipped.read_text()), f"{source}.json")
+        return _parse(json.loads(shipped.read_text()), f"{source}.json", Path(str(shipped)).parent)
     path = str(text_path)
     doc = load_json(text_path, "skeleton file")
     try:
-        return _parse(doc, path)
+        return _parse(doc, path, text_path.resolve().parent)
     except ValueError:
         raise
     except (TypeError, KeyError, AttributeError, IndexError, RecursionError) as e:
@@ -254,7 +256,18 @@ def _tracking(section, path: str) -> dict:
     return out
 
 
-def _parse(doc: dict, path: str) -> Skeleton:
+def _pose_prior(value, path: str, folder: Path | None) -> str:
+    if value is None or value == "":
+        return ""
+    if not isinstance(value, str):
+        raise _fail(path, "pose_prior", f"must be a file name, got {value!r:.40}")
+    p = Path(value) if Path(value).is_absolute() or folder is None else folder / value
+    if not p.is_file():
+        raise _fail(path, "pose_prior", f"no such file {str(p)!r}")
+    return str(p)
+
+
+def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: a skeleton file must hold a JSON object")
     joints = doc.get("joints")
@@ -459,6 +472,7 @@ def _parse(doc: dict, path: str) -> Skeleton:
         init=init,
         sources=doc.get("sources", {}),
         tracking=_tracking(doc.get("tracking", {}), path),
+        pose_prior=_pose_prior(doc.get("pose_prior"), path, folder),
     )
 
 

@@ -1,10 +1,11 @@
 """Motion-capture clips as ground truth: rig joint names → wtrack's evaluation joints and 2D keypoint sites.
 
-The rigs of the CMU (subject 131 and the TMoCo re-save), CMU salsa (generic retargeted) and Bandai Namco clips are
-recognised by their joint names. Keypoints that are joints (shoulders, hips, ...) are the mapped joints; face and
-foot keypoints are rigid offsets in the head and foot frames (wtrack's own site fractions of stature), so the
-detections are made the same way for every rig. ``pelvis`` is the mid-point of the hips and ``neck`` the mid-point
-of the shoulders, as in wtrack's skeleton and the OpenPose keypoints.
+The rigs of the CMU (subject 131 and the TMoCo re-save; cgspeed, DAZ and ASF-named training clips), CMU salsa
+(generic retargeted) and Bandai Namco clips are recognised by their joint names. Keypoints that are joints
+(shoulders, hips, ...) are the mapped joints; face and foot keypoints are rigid offsets in the head and foot
+frames (wtrack's own site fractions of stature), so the detections are made the same way for every rig. ``pelvis``
+is the mid-point of the hips and ``neck`` the mid-point of the shoulders, as in wtrack's skeleton and the OpenPose
+keypoints.
 """
 
 from __future__ import annotations
@@ -19,20 +20,20 @@ from ..skeleton import Skeleton, load_skeleton
 from .bvh import BVH, WORLD_FROM_BVH, detect_scale, read_bvh
 
 CANDIDATES = {
-    "l_hip": ["LeftHip", "LeftUpLeg", "lThigh", "UpperLeg_L"],
-    "r_hip": ["RightHip", "RightUpLeg", "rThigh", "UpperLeg_R"],
-    "l_knee": ["LeftKnee", "LeftLeg", "lShin", "LowerLeg_L"],
-    "r_knee": ["RightKnee", "RightLeg", "rShin", "LowerLeg_R"],
-    "l_ankle": ["LeftAnkle", "LeftFoot", "lFoot", "Foot_L"],
-    "r_ankle": ["RightAnkle", "RightFoot", "rFoot", "Foot_R"],
-    "l_toe": ["LeftToe", "LeftToeBase", "Toes_L", "lFoot_end"],
-    "r_toe": ["RightToe", "RightToeBase", "Toes_R", "rFoot_end"],
-    "l_shoulder": ["LeftArm", "lShldr", "UpperArm_L", "LeftShoulder"],
-    "r_shoulder": ["RightArm", "rShldr", "UpperArm_R", "RightShoulder"],
-    "l_elbow": ["LeftForeArm", "LeftElbow", "lForeArm", "LowerArm_L"],
-    "r_elbow": ["RightForeArm", "RightElbow", "rForeArm", "LowerArm_R"],
-    "l_wrist": ["LeftHand", "LeftWrist", "lHand", "Hand_L"],
-    "r_wrist": ["RightHand", "RightWrist", "rHand", "Hand_R"],
+    "l_hip": ["LeftHip", "LeftUpLeg", "lThigh", "UpperLeg_L", "lfemur"],
+    "r_hip": ["RightHip", "RightUpLeg", "rThigh", "UpperLeg_R", "rfemur"],
+    "l_knee": ["LeftKnee", "LeftLeg", "lShin", "LowerLeg_L", "ltibia"],
+    "r_knee": ["RightKnee", "RightLeg", "rShin", "LowerLeg_R", "rtibia"],
+    "l_ankle": ["LeftAnkle", "LeftFoot", "lFoot", "Foot_L", "lfoot"],
+    "r_ankle": ["RightAnkle", "RightFoot", "rFoot", "Foot_R", "rfoot"],
+    "l_toe": ["LeftToe", "LeftToeBase", "Toes_L", "lFoot_end", "ltoes"],
+    "r_toe": ["RightToe", "RightToeBase", "Toes_R", "rFoot_end", "rtoes"],
+    "l_shoulder": ["LeftArm", "lShldr", "UpperArm_L", "LeftShoulder", "lhumerus"],
+    "r_shoulder": ["RightArm", "rShldr", "UpperArm_R", "RightShoulder", "rhumerus"],
+    "l_elbow": ["LeftForeArm", "LeftElbow", "lForeArm", "LowerArm_L", "lradius"],
+    "r_elbow": ["RightForeArm", "RightElbow", "rForeArm", "LowerArm_R", "rradius"],
+    "l_wrist": ["LeftHand", "LeftWrist", "lHand", "Hand_L", "lwrist"],
+    "r_wrist": ["RightHand", "RightWrist", "rHand", "Hand_R", "rwrist"],
     "head": ["Head", "head"],
 }
 # Sites whose 3D position is a rigid offset from a frame: site → (wtrack joint carrying it, mocap frame joint).
@@ -93,7 +94,9 @@ def _load_clip(path: str, fps: float, skel_path: str | None) -> MocapClip:
     ls, rs = skel.joint_index("l_shoulder"), skel.joint_index("r_shoulder")
     joints[:, skel.joint_index("pelvis")] = 0.5 * (joints[:, li] + joints[:, ri])
     joints[:, skel.joint_index("neck")] = 0.5 * (joints[:, ls] + joints[:, rs])
-    floor = np.nanmin(joints[:, :, 2])
+    # The floor: a low percentile of each frame's lowest joint, not the lowest of all — the cgspeed conversions open
+    # with a reference pose whose root sits anywhere (CMU 13_29's first frame is 0.18 m below the rest).
+    floor = float(np.percentile(np.nanmin(joints[:, :, 2], axis=1), 2.0))
     joints[..., 2] -= floor
     pos[..., 2] -= floor
 
