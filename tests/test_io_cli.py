@@ -336,3 +336,30 @@ def test_first_run_says_kernels_are_compiling(tmp_path):
     assert not kernels_cached(tmp_path)
     (tmp_path / "wp_wtrack.kernels.fk_0123abc").mkdir()
     assert kernels_cached(tmp_path)
+
+
+def test_cli_track_offline_refines_the_exports(tmp_path, scene, capsys):
+    """``wtrack track --offline`` writes the same frames and tracks as online, with refined (smoother) joints and
+    one set of bone lengths per person, and reports the refinement's time."""
+    npz = write_npz(tmp_path / "kp.npz", scene.frames)
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(scene.camera.to_dict()))
+    common = ["track", "--keypoints", str(npz), "--camera", str(cam), "--fps", "30", "--quiet"]
+    assert main([*common, "--out", str(tmp_path / "on.json")]) == 0
+    capsys.readouterr()
+    assert main([*common, "--offline", "--out", str(tmp_path / "off.json")]) == 0
+    assert "offline refinement:" in capsys.readouterr().out
+    on, off = _result(tmp_path / "on.json"), _result(tmp_path / "off.json")
+    assert off["summary"]["offline_ms"] > 0
+
+    def ids(doc):
+        return [[p["id"] for p in f["persons"]] for f in doc["frames"]]
+
+    assert ids(on) == ids(off)
+
+    def jitter(doc, pid):
+        j = np.array([p["joints_cam"] for f in doc["frames"] for p in f["persons"] if p["id"] == pid])
+        return np.linalg.norm(j[2:] - 2 * j[1:-1] + j[:-2], axis=-1).mean()
+
+    for pid in (0, 1):
+        assert jitter(off, pid) < 0.8 * jitter(on, pid)

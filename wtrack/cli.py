@@ -159,6 +159,7 @@ def _device(name: str) -> str:
 def cmd_track(args) -> int:
     from .config import TrackerConfig
     from .export.common import check_writable
+    from .offline import OfflineSettings
     from .pipeline import Outputs, run
     from .tracker import Tracker
 
@@ -240,7 +241,8 @@ def cmd_track(args) -> int:
     if images is None and outputs.preview is not None:
         outputs.preview_size = size
     try:
-        summary, _ = run(tracker, frames, fps, outputs, total=total, progress=not args.quiet)
+        summary, _ = run(tracker, frames, fps, outputs, total=total, progress=not args.quiet,
+                         offline=OfflineSettings() if args.offline else None)  # fmt: skip
     finally:
         if source is not None:
             source.close()
@@ -363,6 +365,12 @@ def options_without_help(parser: argparse.ArgumentParser | None = None) -> list[
     return out
 
 
+def _eval_scenes() -> list[str]:
+    from .eval.runner import SCENES
+
+    return list(SCENES)
+
+
 def _eval_configs() -> list[str]:
     from .eval.runner import CONFIGS
 
@@ -391,6 +399,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     t.add_argument("--layout", metavar="NAME", help="keypoint layout of the input (read from the input)")
     t.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
+    t.add_argument(
+        "--offline",
+        action="store_true",
+        help="refine every track over the whole recording before exporting (smoother, one set of bone lengths "
+        "per person; for recorded input, not live; the preview shows the online fit)",
+    )
     t.add_argument(
         "--no-calibration",
         action="store_true",
@@ -444,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the shared/ folder holding data/mocap")  # fmt: skip
     e.add_argument("--out", default="eval_out", help="where eval.md and eval.json go")
     e.add_argument("--quick", action="store_true", help="2 scenes, 60 frames, realistic noise, 2 configurations")
-    e.add_argument("--scenes", help="comma-separated: walk,salsa,cross4,enter6,crowd8,poses,hop,behind,occlude,return")
+    e.add_argument("--scenes", help="comma-separated: " + ",".join(_eval_scenes()))
     e.add_argument("--noise", help="comma-separated: none,low,realistic")
     e.add_argument("--configs", help="semicolon-separated configuration names: " + "; ".join(_eval_configs()))
     e.add_argument("--frames", type=int, help="frames per scene")
@@ -453,6 +467,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="full,intrinsics,size",
         help="what the tracker is told of each scene's camera (comma-separated; default full); without "
         "the extrinsics the floor is self-calibrated, without a focal length that too",
+    )
+    e.add_argument(
+        "--offline",
+        action="store_true",
+        help="also score each configuration's tracks refined offline (a row 'NAME, offline' beside each)",
     )
     e.add_argument("--quiet", action="store_true", help="no per-run lines, only the table")
     e.set_defaults(func=lambda a: __import__("wtrack.eval.runner", fromlist=["main"]).main(a))

@@ -15,6 +15,7 @@ import numpy as np
 
 from .export import PreviewWriter, check_writable, to_bvh, to_json, to_usd
 from .export.common import OutputSet
+from .offline import ObservationLog, OfflineSettings, refine
 from .record import Recording
 from .tracker import Tracker
 from .types import Detections
@@ -60,6 +61,8 @@ class Summary:
     """The signal (SIGINT or SIGTERM) that stopped the run, if one did."""
     exported: int | None = None
     """Tracks in the exports (after the minimum track length), None before they are written."""
+    offline_ms: float | None = None
+    """Offline refinement time per frame [ms] (None when the run was online)."""
 
     def lines(self) -> list[str]:
         out = [
@@ -72,6 +75,8 @@ class Summary:
         if self.detect_ms is not None:
             out.append(f"detection: {self.detect_ms:.1f} ms per frame")
         out.append(f"fitting: {self.fit_ms:.2f} ms per frame")
+        if self.offline_ms is not None:
+            out.append(f"offline refinement: {self.offline_ms:.2f} ms per frame")
         out += [f"wrote {w}" for w in self.written]
         return out
 
@@ -79,23 +84,25 @@ class Summary:
 class Progress:
     """A plain progress bar on stderr (a line every 10% when stderr is not a terminal)."""
 
-    def __init__(self, total: int | None, label: str = "tracking", enabled: bool = True) -> None:
-        self.total, self.label, self.enabled = total, label, enabled
+    def __init__(self, total: int | None, label: str = "tracking", enabled: bool = True, unit: str = "frames") -> None:
+        self.total, self.label, self.enabled, self.unit = total, label, enabled, unit
         self.tty = sys.stderr.isatty()
         self.t0 = time.perf_counter()
         self._last_decile = -1
 
-    def update(self, done: int, persons: int) -> None:
+    def update(self, done: int, persons: int | None) -> None:
         if not self.enabled:
             return
         rate = done / max(time.perf_counter() - self.t0, 1e-9)
+        who = f", {persons} persons" if persons is not None else ""
+        speed = f", {rate:.1f} fps" if self.unit == "frames" else ""
         if self.total:
             frac = min(done / self.total, 1.0)
             bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-            text = f"{self.label} [{bar}] {done}/{self.total} frames, {persons} persons, {rate:.1f} fps"
+            text = f"{self.label} [{bar}] {done}/{self.total} {self.unit}{who}{speed}"
             decile = int(frac * 10)
         else:
-            text = f"{self.label}: {done} frames, {persons} persons, {rate:.1f} fps"
+            text = f"{self.label}: {done} {self.unit}{who}{speed}"
             decile = done // 100
         if self.tty:
             sys.stderr.write("\r" + text)
@@ -199,12 +206,15 @@ def run(
     total: int | None = None,
     progress: bool = True,
     on_frame=None,
+    offline: OfflineSettings | None = None,
 ) -> tuple[Summary, Recording]:
     """Track every frame and write the outputs.
 
     Args:
         frames: yields (detections with ``index``, the BGR image or None, detection ms or None).
         on_frame: optional callback(detections, states) per frame (the demo scores itself with it).
+        offline: refine every track over the whole sequence before exporting (:mod:`wtrack.offline`); the
+            preview, written while tracking, shows the online fit.
     Returns:
         the summary and the recording. Ctrl-C or SIGTERM stops reading; what was tracked so far is still written,
         completely (signals during the writing wait for it); ``summary.signal`` tells which stopped the run.
@@ -222,6 +232,9 @@ def run(
         print("wtrack: compiling the kernels (first run only; about a minute on a small CPU)...", file=sys.stderr)
     bar = Progress(total, enabled=progress)
     ids: set[int] = set()
+    kept: list[tuple[int, list]] = []  # (frame number, states) for the offline refinement
+    if offline is not None:
+        tracker.observation_log = ObservationLog()
     try:
         try:
             with StopSignals() as stop:
@@ -233,6 +246,8 @@ def run(
                         det_ms.append(d_ms)
                     with stop.recording():
                         rec.add(det.index if det.index is not None else n, states)
+                        if offline is not None:
+                            kept.append((det.index if det.index is not None else n, states))
                         summary.frames = n + 1
                     if preview is not None:
                         preview.write(image, states)
@@ -255,7 +270,11 @@ def run(
                 preview.close()
                 summary.written.append(f"preview {outputs.preview}")
                 preview = None
+            if offline is not None and kept:
+                rec = _refined(tracker, rec, kept, offline, summary, progress)
             stats = {"summary": {"frames": summary.frames, "fit_ms": summary.fit_ms, "detect_ms": summary.detect_ms}}
+            if summary.offline_ms is not None:
+                stats["summary"]["offline_ms"] = summary.offline_ms
             # On an input shorter than the minimum, a track seen throughout is kept.
             shown = rec.for_export(min(outputs.min_track_frames, summary.frames))
             summary.exported = len(shown.tracks)
@@ -280,6 +299,21 @@ def run(
             preview.abort()
         raise
     return summary, rec
+
+
+def _refined(tracker: Tracker, rec: Recording, kept: list, settings: OfflineSettings, summary: Summary,
+             progress: bool) -> Recording:  # fmt: skip
+    """The recording rebuilt from the offline refinement of the kept per-frame states."""
+    bar = Progress(settings.sweeps * 3, enabled=progress, label="refining offline", unit="passes")
+    t = time.perf_counter()
+    refined = refine(tracker, [st for _, st in kept], tracker.observation_log, settings,
+                     progress=lambda done, total: bar.update(done, None))  # fmt: skip
+    bar.close()
+    summary.offline_ms = (time.perf_counter() - t) * 1e3 / len(kept)
+    out = Recording(rec.skeleton, rec.camera, rec.fps, rec.layout)
+    for index, states in zip((i for i, _ in kept), refined, strict=True):
+        out.add(index, states)
+    return out
 
 
 def _frames(frames) -> Iterator:

@@ -77,6 +77,7 @@ class Frame:
         is_new: slots spawned this frame, [S] bool.
         revived: dormant slots re-identified this frame (restarted like new ones, keeping their id), [S] bool.
         obs, w: the keypoints [px] and confidences each slot is fitted to, [S, K, 2] and [S, K].
+        sigma: the fit term's σ of each slot [px], [S].
     """
 
     candidates: Candidates
@@ -90,6 +91,7 @@ class Frame:
     revived: np.ndarray | None = None
     obs: np.ndarray | None = None
     w: np.ndarray | None = None
+    sigma: np.ndarray | None = None
 
     @property
     def needs_prediction(self) -> bool:
@@ -160,6 +162,8 @@ class Tracker:
             self.calibration = SelfCalibration(camera, self.roles, self.skeleton.size_default,
                                                estimate_focal=c.estimate_focal)  # fmt: skip
         self._calibrated_at = 0
+        self.observation_log = None
+        """An :class:`wtrack.offline.ObservationLog` to keep what each frame fitted (for offline refinement)."""
         self.floor = None
         """The latest self-calibration (:class:`wtrack.calibration.FloorEstimate`), None until one is made."""
         self.reset()
@@ -281,6 +285,7 @@ class Tracker:
         frame.obs[solved] = cand.px[m_idx]
         frame.w[solved] = cand.conf[m_idx]
         sigma[solved] = np.maximum(cfg.sigma_fraction * cand.extent[m_idx], 1.0)
+        frame.sigma = sigma
         sigma_start = np.where(fresh, sigma * cfg.sigma_anneal_new, sigma)
         smooth = np.where(self.slots.hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(fresh[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
@@ -314,6 +319,11 @@ class Tracker:
         sl.id[lost & (sl.time_since_update > cfg.max_age + cfg.reid_frames)] = -1
         self._refine_sizes(frame.candidates, frame.matches)
         self._self_calibrate(frame)
+        if self.observation_log is not None:
+            for s in np.nonzero(solve)[0]:
+                self.observation_log.add(self.frame, sl.id[s], frame.obs[s], frame.w[s], frame.sigma[s],
+                                         (float(sl.size[s]), sl.bone[s].copy(), sl.kpoff[s].copy(), sl.base[s].copy(),
+                                          sl.kp_floor[s].copy()))  # fmt: skip
 
         residual = np.linalg.norm(kp - frame.obs, axis=2)
         residual[frame.w <= 0] = np.nan

@@ -6,6 +6,10 @@ wtrack eval [--quick] [--out DIR] [--noise low,realistic] [--scenes walk,salsa,.
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tarfile
+import tempfile
 import time
 import zlib
 from dataclasses import dataclass
@@ -17,6 +21,8 @@ from ..calibration import calibrate
 from ..camera import DEFAULT_FOV_DEG, Camera
 from ..config import TrackerConfig
 from ..errors import UsageError
+from ..offline import ObservationLog, OfflineSettings, refine
+from ..prior.train import HELD_OUT
 from ..roles import LayoutRoles
 from ..skeleton import load_skeleton
 from ..synth import EVAL_JOINTS
@@ -29,6 +35,8 @@ MOCAP = "data/mocap"
 CONFIGS = {
     "default": lambda: TrackerConfig(),
     "default, no smoothness": lambda: TrackerConfig(w_smooth=0.0),
+    # The defaults before the learned pose prior (a pull toward the rest pose, lighter smoothing): the gain's baseline.
+    "old defaults": lambda: TrackerConfig(pose_prior="none", w_smooth=0.5),
     "paper": lambda: TrackerConfig.paper(),
     "paper, default skeleton": lambda: TrackerConfig.paper(adapt_size=False),
     "paper, no root localisation": lambda: TrackerConfig.paper(localize_root=False),
@@ -45,6 +53,25 @@ class SceneSpec:
 
 def _clip(shared: Path, rel: str):
     return load_clip(shared / MOCAP / rel)
+
+
+def _held_out_clip(shared: Path, stem: str):
+    """A clip of ``cmu_train.tar.xz`` that the pose prior was not trained on (``wtrack.prior.train.HELD_OUT``),
+    unpacked once into the temporary folder."""
+    if stem not in HELD_OUT:
+        raise ValueError(f"{stem} is in the pose prior's training set: evaluating on it would flatter the prior")
+    archive = shared / MOCAP / "cmu_train.tar.xz"
+    folder = Path(tempfile.gettempdir()) / f"wtrack-cmu_train-{int(archive.stat().st_mtime)}"
+    path = folder / f"{stem}.bvh"
+    if not path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        with tarfile.open(archive) as tar:
+            member = tar.getmember(f"cmu_train/{stem}.bvh")
+            tmp = folder / f".{stem}.{os.getpid()}.part"
+            with tar.extractfile(member) as src, open(tmp, "wb") as dst:
+                shutil.copyfileobj(src, dst)
+            os.replace(tmp, path)  # whole or absent: another process may be unpacking the same clip
+    return load_clip(path)
 
 
 def _lateral(clip, direction: float, depth: float, x_mid: float, frames: int, start: int = 0) -> Placement:
@@ -180,6 +207,26 @@ def _scene_return(shared, frames):
     )
 
 
+def _scene_squat(shared, frames):
+    """Squats and bending over (CMU 13_29, held out of the prior) beside a sit-down and stand-up (14_31)."""
+    ps = [_static(_held_out_clip(shared, "13_29"), 4.5, -0.9, 0.4, loop=False),
+          _static(_held_out_clip(shared, "14_31"), 5.5, 1.0, -0.5, loop=False)]  # fmt: skip
+    ps[0].clip_start = 930  # the squats and bends at the end of the clip
+    ps[1].clip_start = 30
+    return ps, scene_camera(1.5, 8.0)
+
+
+def _scene_athletic(shared, frames):
+    """A kick, a jump, a raised-leg dance and a dribble-and-shoot (CMU 10_03, 13_41, 05_05, 06_14, held out)."""
+    ps = [
+        _static(_held_out_clip(shared, "10_03"), 4.5, -1.6, 0.9),
+        _static(_held_out_clip(shared, "13_41"), 5.5, 1.4, -0.4),
+        _static(_held_out_clip(shared, "05_05"), 7.0, -0.2, 2.2),
+        _static(_held_out_clip(shared, "06_14"), 8.0, 2.6, -2.0),
+    ]
+    return ps, scene_camera(1.6, 8.0)
+
+
 SCENES = {
     "walk": SceneSpec("walk", "one person walking across (Bandai walk)", 240, _scene_walk),
     "salsa": SceneSpec("salsa", "the two-person CMU salsa couple 60_01/61_01", 300, _scene_salsa),
@@ -191,6 +238,10 @@ SCENES = {
     "behind": SceneSpec("behind", "walking away from the camera, toward it, and turning", 240, _scene_behind),
     "occlude": SceneSpec("occlude", "a walker hidden behind a kicking person while passing", 240, _scene_occlude),
     "return": SceneSpec("return", "a walker unseen for 3 s in mid-crossing, then back", 240, _scene_return),
+    "squat": SceneSpec("squat", "squats and bends beside a sit-down and stand-up (held-out CMU)", 210, _scene_squat),
+    "athletic": SceneSpec(
+        "athletic", "kick, jump, raised-leg dance, dribble and shot (held-out CMU)", 240, _scene_athletic
+    ),  # fmt: skip
 }
 
 
@@ -209,9 +260,13 @@ def scene_camera_as_given(camera: Camera, info: str) -> tuple[Camera, bool]:
     return Camera.from_fov(camera.width, camera.height, DEFAULT_FOV_DEG, dist=camera.dist), True
 
 
-def evaluate(scene, cfg: TrackerConfig, device: str | None = None, camera_info: str = "full") -> dict:
+def evaluate(scene, cfg: TrackerConfig, device: str | None = None, camera_info: str = "full",
+             offline: bool | OfflineSettings = False) -> dict:  # fmt: skip
     """Track a rendered scene with ``cfg`` and score it. Without the full camera, the floor (and the focal length)
-    are self-calibrated from the whole scene first, as ``wtrack track`` does for keypoint input."""
+    are self-calibrated from the whole scene first, as ``wtrack track`` does for keypoint input.
+
+    ``offline``: also refine the tracks over the whole sequence (:mod:`wtrack.offline`) and score that; the
+    result's ``"offline"`` entry holds its metrics (``ms_per_frame`` there is the refinement's own time)."""
     skel = load_skeleton()
     camera, estimate_focal = scene_camera_as_given(scene.camera, camera_info)
     calib = {}
@@ -233,18 +288,31 @@ def evaluate(scene, cfg: TrackerConfig, device: str | None = None, camera_info: 
     ji = [skel.joint_index(n) for n in EVAL_JOINTS]
     scorer = SequenceScorer(joints=ji, bones=[(int(skel.joint_parent[j]), j) for j in ji if j > 0 and
                                               int(skel.joint_parent[j]) in ji], sizes=scene.sizes)  # fmt: skip
+    if offline:
+        tr.observation_log = ObservationLog()
     t = time.perf_counter()
+    states = []
     for f, det in enumerate(scene.frames):
-        scorer.add(f, scene.truth_joints[f], scene.truth_ids[f], scene.fully_visible[f], tr.update(det))
+        states.append(tr.update(det))
+        scorer.add(f, scene.truth_joints[f], scene.truth_ids[f], scene.fully_visible[f], states[-1])
     out = scorer.summary()
     out["ms_per_frame"] = (time.perf_counter() - t) / max(len(scene.frames), 1) * 1e3
     out.update(calib)
+    if offline:
+        t = time.perf_counter()
+        settings = offline if isinstance(offline, OfflineSettings) else None
+        refined = refine(tr, states, tr.observation_log, settings)
+        off = SequenceScorer(joints=scorer.joints, bones=scorer.bones, sizes=scene.sizes)
+        for f, st in enumerate(refined):
+            off.add(f, scene.truth_joints[f], scene.truth_ids[f], scene.fully_visible[f], st)
+        out["offline"] = off.summary() | calib
+        out["offline"]["ms_per_frame"] = (time.perf_counter() - t) / max(len(scene.frames), 1) * 1e3
     return out
 
 
 def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: list[str], frames: int | None = None,
              progress: bool = True, device: str | None = None,
-             cameras: tuple[str, ...] = ("full",)) -> list[dict]:  # fmt: skip
+             cameras: tuple[str, ...] = ("full",), offline: bool = False) -> list[dict]:  # fmt: skip
     rows = []
     for sname in scenes:
         spec = SCENES[sname]
@@ -256,14 +324,20 @@ def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: lis
             scene = render(sname, placements, n, camera, NoiseModel.named(noise), seed=seed)
             for cname, cam in ((c, k) for c in configs for k in cameras):
                 t = time.perf_counter()
-                res = evaluate(scene, CONFIGS[cname](), device, cam)
-                res.update(scene=sname, noise=noise, config=cname, frames=n, people=len(placements), camera=cam)
-                rows.append(res)
-                if progress:
-                    print(f"  {sname:7s} {noise:9s} {cname:28s} {cam:10s} "
-                          f"MPJPE {res.get('mpjpe_mm', float('nan')):6.1f} mm  "
-                          f"PA {res.get('pa_mpjpe_mm', float('nan')):5.1f}  cov {res['coverage'] * 100:5.1f}%  "
-                          f"sw {res['id_switches']}  ({time.perf_counter() - t:.1f} s)", flush=True)  # fmt: skip
+                res = evaluate(scene, CONFIGS[cname](), device, cam, offline=offline)
+                results = [(cname, res)]
+                if "offline" in res:
+                    results.append((f"{cname}, offline", res.pop("offline")))
+                for label, r in results:
+                    r.update(scene=sname, noise=noise, config=label, frames=n, people=len(placements), camera=cam)
+                    rows.append(r)
+                    if progress:
+                        print(f"  {sname:7s} {noise:9s} {label:28s} {cam:10s} "
+                              f"MPJPE {r.get('mpjpe_mm', float('nan')):6.1f} mm  "
+                              f"PA {r.get('pa_mpjpe_mm', float('nan')):5.1f}  "
+                              f"acc {r.get('accel_mm_per_frame2', float('nan')):5.1f}  "
+                              f"cov {r['coverage'] * 100:5.1f}%  "
+                              f"sw {r['id_switches']}  ({time.perf_counter() - t:.1f} s)", flush=True)  # fmt: skip
     return rows
 
 
@@ -314,7 +388,7 @@ def main(args) -> int:
         if c not in CAMERA_INFO:
             raise UsageError(f"--camera {c}: unknown (known: {', '.join(CAMERA_INFO)})")
     rows = run_eval(shared, scenes=scenes, noises=noises, configs=configs, frames=frames, progress=not args.quiet,
-                    cameras=cameras)  # fmt: skip
+                    cameras=cameras, offline=getattr(args, "offline", False))  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.md").write_text(markdown(rows))

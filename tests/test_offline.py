@@ -1,0 +1,81 @@
+"""Offline refinement (wtrack.offline) on synthetic scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wtrack import Tracker, TrackerConfig
+from wtrack.offline import ObservationLog, _acceleration_targets, refine
+from wtrack.synth import EVAL_JOINTS, PersonSpec, make_scene
+
+
+def _track(scene, cfg):
+    tr = Tracker(scene.camera, cfg, layout=scene.layout)
+    tr.observation_log = ObservationLog()
+    return tr, [tr.update(det) for det in scene.frames]
+
+
+def _errors(scene, states):
+    """Root-relative MPJPE [mm] and acceleration error [mm/frame²] per truth person."""
+    ji = [scene.skeleton.joint_index(n) for n in EVAL_JOINTS]
+    rel, est_seq, gt_seq = {}, {}, {}
+    for f, frame in enumerate(states):
+        for s in frame:
+            if s.detection < 0:
+                continue
+            pid = scene.truth_ids[f][s.detection]
+            gt, est = scene.truth_joints[f][pid], s.joints_cam
+            e, g = est[ji] - est[0], gt[ji] - gt[0]
+            rel.setdefault(pid, []).append(np.linalg.norm(e - g, axis=1).mean() * 1e3)
+            est_seq.setdefault(pid, []).append(e)
+            gt_seq.setdefault(pid, []).append(g)
+    accel = {}
+    for pid in est_seq:
+        e, g = np.array(est_seq[pid]), np.array(gt_seq[pid])
+        a = (e[2:] - 2 * e[1:-1] + e[:-2]) - (g[2:] - 2 * g[1:-1] + g[:-2])
+        accel[pid] = np.linalg.norm(a, axis=-1).mean() * 1e3
+    return {p: float(np.mean(v)) for p, v in rel.items()}, accel
+
+
+def test_acceleration_targets_are_the_exact_minimiser():
+    """c_t‖θ_t − m_t‖² + const equals the acceleration terms that hold θ_t, for every t (ends included)."""
+    rng = np.random.default_rng(0)
+    theta = rng.normal(size=(7, 3))
+
+    def total(th):
+        return sum(np.sum((th[w - 1] - 2 * th[w] + th[w + 1]) ** 2) for w in range(1, len(th) - 1))
+
+    t = np.arange(7)
+    c, m = _acceleration_targets(theta, t)
+    for i in t:
+        for _ in range(3):
+            x = rng.normal(size=3)
+            a, b = theta.copy(), theta.copy()
+            a[i], b[i] = x, m[i]
+            np.testing.assert_allclose(total(a) - total(b), c[i] * np.sum((x - m[i]) ** 2), atol=1e-9)
+
+
+def test_offline_refinement_beats_online_on_the_same_input():
+    """Two walkers and a crouching person with detector noise: refined over the whole sequence, every person's
+    joints are closer to the truth and far less jittery than the online fit of the same detections."""
+    persons = [
+        PersonSpec(1.72, (-1.5, 5.0), (1.5, 5.3), motion="walk"),
+        PersonSpec(1.60, (1.2, 7.0), (-1.2, 6.5), motion="walk", phase=1.5),
+        PersonSpec(1.80, (0.2, 4.2), (0.2, 4.2), motion="crouch", facing=-2.0),
+    ]
+    scene = make_scene(persons, 45, layout="body25", noise_px=4.0, seed=5)
+    tr, online = _track(scene, TrackerConfig())
+    refined = refine(tr, online, tr.observation_log)
+    rel_on, acc_on = _errors(scene, online)
+    rel_off, acc_off = _errors(scene, refined)
+    assert set(rel_on) == set(rel_off) == {0, 1, 2}
+    for pid in rel_on:
+        assert rel_off[pid] < rel_on[pid], (pid, rel_on[pid], rel_off[pid])
+        assert acc_off[pid] < 0.6 * acc_on[pid], (pid, acc_on[pid], acc_off[pid])
+    # Same frames, same tracks, same statuses: only the motion changes.
+    assert [[(s.id, s.status) for s in f] for f in refined] == [[(s.id, s.status) for s in f] for f in online]
+    # One set of bone lengths per person over the whole track.
+    for tid in {s.id for f in refined for s in f}:
+        bones = [np.linalg.norm(s.joints_cam[1:] - s.joints_cam[tr.skeleton.joint_parent[1:]], axis=1)
+                 for f in refined for s in f if s.id == tid]  # fmt: skip
+        assert np.ptp(np.array(bones), axis=0).max() < 1e-4

@@ -1,0 +1,204 @@
+"""Offline refinement: every track re-solved over the whole sequence, with its future frames.
+
+Online, frame t is fitted knowing only frames ≤ t. A recorded video allows better: each track is refined as one
+problem over all its frames,
+
+    min_θ Σ_t F_t(θ_t) + λ Σ_t ‖θ_{t−1} − 2θ_t + θ_{t+1}‖²_S
+
+(F_t the per-frame energy of :mod:`wtrack.kernels.energy` — fit, limits, pose prior, floor — and S the smoothness
+term's per-DOF weights), with one set of segment lengths per person (the median of its online estimates) and the
+frames in which it was lost (unmatched between two matches) filled in by the motion term alone. The acceleration
+penalty, unlike the online constant-velocity term, costs nothing for steady motion and uses the frames after t.
+
+It is solved by block Gauss–Seidel over frames: frames three apart do not share a term, so each sweep solves all
+t ≡ c (mod 3) of every track at once — one batched launch over persons × frames, the frames' neighbours held —
+for c = 0, 1, 2. Each solve is the online solver itself with the motion target θ̂_t and weight set to the exact
+minimiser of the acceleration terms that involve θ_t (``smooth_w`` = λ·c_t, ``dof_pred`` = m_t).
+
+Use: give the tracker an :class:`ObservationLog` before tracking (``tracker.observation_log = ObservationLog()``,
+or ``wtrack track --offline``), then :func:`refine` the states it produced.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .kernels import DofKind, forward_kinematics, make_data, make_scratch, project_keypoints, solve
+from .kernels.solve import choose_implementation
+from .types import PersonState, TrackStatus
+
+
+@dataclass
+class _TrackGeometry:
+    size: float
+    bone: np.ndarray
+    kpoff: np.ndarray
+    base: np.ndarray
+    kp_floor: np.ndarray
+
+
+@dataclass
+class ObservationLog:
+    """What the tracker fitted each frame, kept for :func:`refine`: per (track id, frame index) the observed
+    keypoints [px] (undistorted) [K, 2], their confidences [K] and σ [px]; per track its latest geometry."""
+
+    obs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
+    geometry: dict[int, _TrackGeometry] = field(default_factory=dict)
+
+    def add(self, frame: int, track_id: int, obs: np.ndarray, w: np.ndarray, sigma: float, geometry) -> None:
+        self.obs[(int(track_id), int(frame))] = (obs.astype(np.float32), w.astype(np.float32), float(sigma))
+        self.geometry[int(track_id)] = _TrackGeometry(*geometry)
+
+
+@dataclass
+class OfflineSettings:
+    """Settings of :func:`refine`."""
+
+    weight: float = 40.0
+    """λ: weight of the acceleration term (per DOF times the smoothness weights s_d) [1/rad²·frame⁴]. Chosen on
+    six wtrack eval scenes at realistic noise: 2 / 10 / 40 / 100 give MPJPE 74.6 / 74.1 / 72.7 / 73.2 mm and
+    acceleration error 25 / 15 / 9.7 / 8.2 mm/frame² (40 and 100 with 8 sweeps)."""
+    weight_translation: float = 2.0
+    """λ of the root's translation (times its smoothness weight, 1/(0.1 m)²): lower than the joints' because the
+    fit pins the root only weakly (a shift moves every keypoint alike, against σ-wide robust fit terms), so a large
+    weight would let the motion term override where the person is."""
+    sweeps: int = 8
+    """Gauss–Seidel sweeps (each solves every frame once)."""
+    iterations: int = 6
+    """Solver iterations per frame and sweep (warm-started from the previous sweep)."""
+    sigma_anneal: float = 4.0
+    """Each solve starts with the fit term's σ this many times wider (narrowing to σ, as for a new track): the
+    Welsch fit term is blind to keypoints many σ away, such as those of a track that lagged behind its person."""
+
+
+def _acceleration_targets(theta: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For frames ``t`` of one track's poses ``theta`` [T, D]: (c_t [n], m_t [n, D]) such that the acceleration
+    terms Σ_w ‖θ_{w−1} − 2θ_w + θ_{w+1}‖² that involve θ_t are c_t‖θ_t − m_t‖² + const."""
+    T = len(theta)
+    c = np.zeros(len(t))
+    acc = np.zeros((len(t), theta.shape[1]))
+    for centre_off, a in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+        w = t - centre_off  # the window centred at w holds θ_t with coefficient a
+        ok = (w >= 1) & (w <= T - 2)
+        wi = np.clip(w, 1, T - 2)
+        r = theta[wi - 1] - 2.0 * theta[wi] + theta[wi + 1] - a * theta[t]  # the window's residual without θ_t
+        c += np.where(ok, a * a, 0.0)
+        acc += np.where(ok[:, None], -a * r, 0.0)
+    m = np.where(c[:, None] > 0, acc / np.maximum(c, 1e-12)[:, None], theta[t])
+    return c, m
+
+
+def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
+           settings: OfflineSettings | None = None, progress=None) -> list[list[PersonState]]:  # fmt: skip
+    """Refine the per-frame ``states`` a tracker produced (with ``log`` attached) over the whole sequence.
+
+    Returns states of the same frames and tracks: poses, joints and reprojections refined; tracks' lost frames
+    between two matched frames refined by motion alone (still marked lost); everything else unchanged.
+    ``progress(done, total)`` is called after each sweep.
+    """
+    s = settings or OfflineSettings()
+    skel, model, cam = tracker.skeleton, tracker.model, tracker.camera
+    scale = skel.dof_kind == DofKind.SCALE
+    translation = skel.dof_kind == DofKind.TRANSLATION
+    # Each track's frames from its first to its last matched one (lost frames in between included).
+    tracks: dict[int, list[tuple[int, int]]] = {}
+    for fi, frame_states in enumerate(states):
+        for k, st in enumerate(frame_states):
+            tracks.setdefault(st.id, []).append((fi, k))
+    rows = []  # (track id, [(frame index, position in states[frame])], observed mask)
+    for tid, seq in tracks.items():
+        seen = [i for i, (fi, k) in enumerate(seq) if (tid, fi) in log.obs]
+        if len(seen) < 3 or tid not in log.geometry:
+            continue
+        seq = seq[seen[0] : seen[-1] + 1]
+        rows.append((tid, seq))
+    if not rows:
+        return states
+    # One flat batch: slot = (track, frame). theta holds every slot's pose, updated colour by colour.
+    slot_track = np.concatenate([np.full(len(seq), i) for i, (_, seq) in enumerate(rows)])
+    slot_t = np.concatenate([np.arange(len(seq)) for _, seq in rows])
+    first = np.cumsum([0] + [len(seq) for _, seq in rows])[:-1]
+    N, D, K = len(slot_track), skel.dof_count, tracker.K
+    theta = np.zeros((N, D))
+    obs, w, sigma = np.zeros((N, K, 2)), np.zeros((N, K)), np.full(N, 10.0)
+    bone = np.zeros((N, skel.joint_count, 3))
+    kpoff, kp_floor, base = np.zeros((N, K, 3)), np.zeros((N, K)), np.zeros((N, 4))
+    for i, (tid, seq) in enumerate(rows):
+        g = log.geometry[tid]
+        sl = slice(first[i], first[i] + len(seq))
+        theta[sl] = [states[fi][k].dof for fi, k in seq]
+        for j, (fi, _) in enumerate(seq):
+            o = log.obs.get((tid, fi))
+            if o is not None:
+                obs[first[i] + j], w[first[i] + j], sigma[first[i] + j] = o
+        observed = w[sl].sum(1) > 0
+        # One set of segment lengths per person: the median of its online estimates over its matched frames.
+        theta[sl, scale] = np.median(theta[sl][observed][:, scale], axis=0)
+        bone[sl], kpoff[sl], kp_floor[sl], base[sl] = g.bone, g.kpoff, g.kp_floor, g.base
+    data = make_data(model, N, tracker.device)
+    inp = data.inputs
+    inp.bone_offset.assign(bone.astype(np.float32))
+    inp.kp_offset.assign(kpoff.astype(np.float32))
+    inp.root_base.assign(base.astype(np.float32))
+    inp.kp_floor.assign(kp_floor.astype(np.float32))
+    inp.camera.assign(np.tile(cam.intrinsics.astype(np.float32), (N, 1)))
+    inp.floor.assign(np.tile(tracker._floor_plane(), (N, 1)).astype(np.float32))
+    inp.obs_px.assign(obs.astype(np.float32))
+    inp.obs_w.assign(w.astype(np.float32))
+    inp.sigma.assign(sigma.astype(np.float32))
+    inp.sigma_start.assign((sigma * s.sigma_anneal).astype(np.float32))
+    params = replace(tracker.params, iterations=s.iterations)
+    scratch = make_scratch(model, N, tracker.device, choose_implementation(model, tracker.device, params))
+    total = s.sweeps * 3
+    done = 0
+    for _ in range(s.sweeps):
+        for colour in range(3):
+            active = (slot_t % 3) == colour
+            c = np.zeros(N)
+            m = theta.copy()
+            for i, (_, seq) in enumerate(rows):
+                sl = np.arange(first[i], first[i] + len(seq))
+                t = slot_t[sl][active[sl]]
+                ci, mi = _acceleration_targets(theta[sl], t)
+                c[sl[t]], m[sl[t]] = ci, mi
+            m[:, scale] = theta[:, scale]  # segment lengths stay the person's
+            inp.active.assign(active.astype(np.int32))
+            inp.smooth_w.assign((s.weight * c).astype(np.float32))
+            # The root's lighter weight α·λ through its target: with m' = θ + α(m − θ) the term λc‖θ − m'‖² has, at
+            # the sweeps' fixed point (θ unchanged), the stationarity of α·λc‖θ − m‖² (smooth_w is per person).
+            alpha = s.weight_translation / s.weight
+            m[:, translation] = theta[:, translation] + alpha * (m[:, translation] - theta[:, translation])
+            inp.dof_pred.assign(m.astype(np.float32))
+            data.dof.assign(theta.astype(np.float32))
+            solve(model, data, params, scratch)
+            out = data.dof.numpy().astype(np.float64)
+            theta[active] = out[active]
+            done += 1
+        if progress is not None:
+            progress(done, total)
+    # The refined poses' joints and reprojections (one FK and projection of every slot).
+    data.dof.assign(theta.astype(np.float32))
+    inp.active.fill_(1)
+    forward_kinematics(model, data)
+    project_keypoints(model, data)
+    joints, kp = data.kin.joint_pos.numpy().astype(np.float64), data.kp_px.numpy().astype(np.float64)
+    out_states = [list(fs) for fs in states]
+    for i, (tid, seq) in enumerate(rows):
+        size = log.geometry[tid].size
+        for j, (fi, k) in enumerate(seq):
+            n = first[i] + j
+            old = out_states[fi][k]
+            res = np.linalg.norm(kp[n] - obs[n], axis=1)
+            res[w[n] <= 0] = np.nan
+            out_states[fi][k] = replace(
+                old,
+                size=size,
+                dof=theta[n].copy(),
+                joints_cam=joints[n].copy(),
+                joints_world=cam.cam_to_world(joints[n]) if cam.has_extrinsics else None,
+                keypoints_2d=kp[n].copy(),
+                residuals=res if old.status != TrackStatus.LOST else old.residuals,
+            )
+    return out_states
