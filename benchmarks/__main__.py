@@ -2,6 +2,7 @@
 
     python -m benchmarks kernels [--device cpu|cuda] [--persons 1,8,64,1024]
     python -m benchmarks tracker [--device cpu|cuda] [--persons 1,4,8,16] [--frames 150]
+    python -m benchmarks offline [--device cpu|cuda] [--persons 1,8] [--frames 150]
     python -m benchmarks export [--persons 8] [--frames 3000]
     python -m benchmarks solve-kernels [--device cuda] [--slots 32,65536]
     python -m benchmarks speed [--device cuda] [--slots 1024,65536]    (also: python -m benchmarks)
@@ -18,7 +19,7 @@ import warp as wp
 
 from .kernels import bench_kernels
 from .solve import bench_batch_end_to_end, bench_batch_solve, bench_reference, bench_solve_kernels
-from .tracker import bench_tracker
+from .tracker import bench_offline, bench_tracker
 
 
 def bench_speed(device: str, slots: list[int]) -> None:
@@ -43,6 +44,10 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--device", default="cpu")
     t.add_argument("--persons", default="1,4,8,16")
     t.add_argument("--frames", type=int, default=150)
+    of = sub.add_parser("offline", help="online vs offline ms per frame, and the learned prior's cost")
+    of.add_argument("--device", default="cpu")
+    of.add_argument("--persons", default="1,8")
+    of.add_argument("--frames", type=int, default=150)
     pk = sub.add_parser("solve-kernels", help="ms per kernel of the tiled (GPU) solve")
     pk.add_argument("--device", default="cuda" if wp.is_cuda_available() else "cpu")
     pk.add_argument("--slots", default="32,65536")
@@ -62,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_kernels(args.device, persons, args.layout)
     elif args.what == "tracker":
         bench_tracker(args.device, persons, args.frames)
+    elif args.what == "offline":
+        bench_offline(args.device, persons, args.frames)
     elif args.what == "solve-kernels":
         bench_solve_kernels(args.device, [int(x) for x in args.slots.split(",")])
     elif args.what == "speed":

@@ -70,3 +70,38 @@ def phase_profile(tr: Tracker, frames, device: str) -> dict:
             timed("solve launch", tr.launcher.solve)
         timed("finish (readback, states)", tr.finish, frame)
     return {k: float(np.median(v)) for k, v in acc.items()}
+
+
+def bench_offline(device: str, persons: list[int], frames: int = 150) -> list[dict]:
+    """Online update() against offline refinement of the same frames, ms per frame, and the learned prior's cost:
+    the online tracker with the rest-pose pull instead (same scenes, same process, interleaved)."""
+    from wtrack.offline import ObservationLog, refine
+
+    print(f"# online vs offline, ms per frame (median online; offline = refine() total / frames), body25, "
+          f"device {device_name(device)}")  # fmt: skip
+    print(f"{'persons':>8} {'online':>8} {'no prior':>9} {'prior x':>8} {'offline':>8} {'offline/online':>15}")
+    rows = []
+    for n in persons:
+        scene = crowd_scene(n, frames, seed=n)
+        med = {}
+        for label, cfg in (("none", TrackerConfig(pose_prior="none")), ("prior", TrackerConfig())):
+            tr = Tracker(scene.camera, cfg, layout="body25", device=device)
+            tr.observation_log = ObservationLog() if label == "prior" else None
+            times, states = [], []
+            for det in scene.frames:
+                t = time.perf_counter()
+                states.append(tr.update(det))
+                wp.synchronize_device(device)
+                times.append(time.perf_counter() - t)
+            med[label] = float(np.median(np.array(times[10:]) * 1e3))
+        refine(tr, states[:20], tr.observation_log)  # compile and warm up
+        t = time.perf_counter()
+        refine(tr, states, tr.observation_log)
+        wp.synchronize_device(device)
+        off = (time.perf_counter() - t) * 1e3 / frames
+        row = {"persons": n, "online_ms": med["prior"], "online_no_prior_ms": med["none"], "offline_ms": off,
+               "device": device_name(device)}  # fmt: skip
+        rows.append(row)
+        print(f"{n:>8} {med['prior']:>8.2f} {med['none']:>9.2f} {med['prior'] / med['none']:>8.2f} {off:>8.2f} "
+              f"{off / med['prior']:>15.2f}")  # fmt: skip
+    return rows
