@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from wtrack import Tracker, TrackerConfig
 from wtrack.model import contact_keypoints
@@ -78,22 +77,3 @@ def test_no_foot_below_the_floor_and_a_stance_foot_stays_put():
     assert np.abs(h.min(axis=1)).max() < 0.02, np.abs(h.min(axis=1)).max()
     step = np.linalg.norm(np.diff(np.array(positions), axis=0), axis=-1)  # [F-1, feet]
     assert np.median(step.min(axis=1)) < 0.01, np.median(step.min(axis=1))
-
-
-def test_sizing_measures_a_crouching_person_against_their_pose():
-    """Ground-plane sizing measured against the fitted pose: a person crouching from the first frame is sized far
-    closer to their height than when measured as if standing (the paper's assumption), and a standing person's size
-    is unchanged."""
-
-    def size(motion, height, pose_aware):
-        scene = make_scene([PersonSpec(height, (0.3, 4.5), (0.3, 4.6), motion=motion, facing=-1.2)], 30,
-                           layout="body25", noise_px=2.0, seed=4)  # fmt: skip
-        tr = Tracker(scene.camera, TrackerConfig(pose_aware_size=pose_aware), layout="body25")
-        for det in scene.frames:
-            (s,) = tr.update(det)
-        return s.size
-
-    standing_assumed = abs(size("crouch", 1.55, False) - 1.55)
-    pose_aware = abs(size("crouch", 1.55, True) - 1.55)
-    assert standing_assumed > 0.5 and pose_aware < 0.5 * standing_assumed
-    assert size("stand", 1.85, True) == pytest.approx(size("stand", 1.85, False), rel=0.01)

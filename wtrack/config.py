@@ -79,9 +79,6 @@ class TrackerConfig:
     """Place each new skeleton by Eq. 2–3 (paper §4.2); False starts from the zero pose, as the paper's ablation."""
     size: float | None = None
     """Size [m] (height) of every person when the caller knows it; per-candidate sizes in Detections win."""
-    pose_aware_size: bool = True
-    """Measure each ground-plane height estimate against the pose just fitted (not against standing), so that a
-    person who crouches, kneels or sits in their first frames is not sized short (paper: off)."""
     size_frames: int = 15
     """Frames over which a ground-plane height estimate is refined (median) after a track appears."""
     depth_fraction: float | None = None
@@ -153,7 +150,6 @@ class TrackerConfig:
             w_smooth=0.05,
             w_pose=0.0,
             pose_prior="none",
-            pose_aware_size=False,
             adapt_segments=False,
             velocity_damping=1.0,
             alpha=0.5,

@@ -14,22 +14,13 @@ from .roles import LayoutRoles, group_mean
 
 
 def size_from_ground(
-    camera: Camera,
-    px: np.ndarray,
-    weight: np.ndarray,
-    roles: LayoutRoles,
-    prior: float,
-    bounds: tuple[float, float],
-    heights: np.ndarray | None = None,
+    camera: Camera, px: np.ndarray, weight: np.ndarray, roles: LayoutRoles, prior: float, bounds: tuple[float, float]
 ) -> np.ndarray:
     """Object size [m] per candidate from the ground plane (needs extrinsics); NaN where it cannot be read.
 
     The ground keypoints are back-projected onto the horizontal plane at their rest height, the top keypoints'
     ray is met with the vertical line through that foot point, and the top's height is divided by its rest height.
     Two fixed-point passes correct for the ground keypoints' own height above the floor (ankles are 0.039 H up).
-
-    ``heights``: each candidate's keypoint heights above the floor in its current pose, fractions of size, [N, K]
-    (see :func:`pose_heights`); the rest pose's when None — which makes a crouching person short.
     """
     N = px.shape[0]
     out = np.full(N, np.nan)
@@ -38,9 +29,8 @@ def size_from_ground(
     g2d, gok = group_mean(px, weight, roles.ground)
     t2d, tok = group_mean(px, weight, roles.top)
     wg, wt = weight[:, roles.ground], weight[:, roles.top]
-    rest = np.broadcast_to(roles.rest_height, weight.shape) if heights is None else heights
-    g_frac = (wg * rest[:, roles.ground]).sum(1) / np.maximum(wg.sum(1), 1e-12)
-    t_frac = (wt * rest[:, roles.top]).sum(1) / np.maximum(wt.sum(1), 1e-12)
+    g_frac = (wg * roles.rest_height[roles.ground]).sum(1) / np.maximum(wg.sum(1), 1e-12)
+    t_frac = (wt * roles.rest_height[roles.top]).sum(1) / np.maximum(wt.sum(1), 1e-12)
     C = camera.center_world
     dg = camera.rays(g2d) @ camera.R  # world directions (rows): Rᵀ·ray
     dt = camera.rays(t2d) @ camera.R
@@ -69,21 +59,3 @@ def size_from_ground(
     lo, hi = bounds
     out[ok & (size >= lo) & (size <= hi)] = size[ok & (size >= lo) & (size <= hi)]
     return out
-
-
-def pose_heights(skeleton, layout: str, roles: LayoutRoles, dof: np.ndarray, root_base: np.ndarray,
-                 up: np.ndarray) -> np.ndarray:  # fmt: skip
-    """Keypoint heights above the floor [fractions of size], [N, K], of poses ``dof`` [N, D] (root bases [N, 4],
-    the camera frame's up ``up`` [3]): the lowest ground keypoint stands on the floor at its rest height.
-
-    The ground-plane size divides a measured height by these: a person who crouches, kneels or sits is measured
-    against their pose, not against standing.
-    """
-    d = np.array(dof, dtype=np.float64)
-    d[:, 0:3] = 0.0
-    jp, jr = skeleton.forward_kinematics(d, 1.0, root_base)
-    h = skeleton.site_positions(jp, jr, np.ones(len(d)), skeleton.layout_sites(layout)) @ up  # [N, K]
-    g = roles.ground
-    low = np.argmin(h[:, g], axis=1)
-    base = h[np.arange(len(d)), g[low]] - roles.rest_height[g[low]]
-    return h - base[:, None]

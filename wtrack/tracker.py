@@ -33,7 +33,7 @@ from .launch import Launcher, Transfer
 from .model import contact_keypoints, model_for_config, person_offsets
 from .placement import facing_bases, root_from_torso
 from .roles import LayoutRoles, group_mean
-from .sizing import pose_heights, size_from_ground
+from .sizing import size_from_ground
 from .skeleton import Skeleton, load_skeleton
 from .slots import Slots
 from .types import Detections, PersonState, TrackStatus
@@ -102,10 +102,6 @@ class Frame:
     def needs_solve(self) -> bool:
         """Whether the solve launch must run before :meth:`Tracker.finish` (after :meth:`Tracker.plan`)."""
         return self.solve is not None and bool(self.solve.any())
-
-
-UPRIGHT_RATIO = 0.85
-"""A fitted pose whose top keypoints are above this fraction of their standing height counts as standing (sizing)."""
 
 
 class Tracker:
@@ -445,13 +441,9 @@ class Tracker:
                 fixed |= use
             if cfg.size is not None:
                 fixed[:] = True
-            if not cfg.pose_aware_size:
-                # Against standing, at once. Pose-aware sizing starts at the prior and measures each frame against
-                # the pose fitted (after this frame's solve): a crouching person sized as standing would be fitted
-                # as a short person standing, and stay short.
-                ground = size_from_ground(self.camera, cpx, cw, self.roles, prior, (skel.size_min, skel.size_max))
-                use = ~fixed & np.isfinite(ground)
-                size = np.where(use, ground, size)
+            ground = size_from_ground(self.camera, cpx, cw, self.roles, prior, (skel.size_min, skel.size_max))
+            use = ~fixed & np.isfinite(ground)
+            size = np.where(use, ground, size)
         else:
             size[:] = skel.size_default
             fixed[:] = True
@@ -569,18 +561,8 @@ class Tracker:
         if len(slots) == 0:
             return
         skel = self.skeleton
-        heights = None
-        if cfg.pose_aware_size and len(self.roles.ground) and len(self.roles.top):
-            # Measured against the pose just fitted (knees bent, torso leaning), not against standing.
-            heights = pose_heights(skel, self.layout, self.roles, sl.hist1[slots], sl.base[slots], self.camera.R[:, 2])
-            # Only a clearly bent pose is measured as such: a standing person fitted at a wrong size bends a little
-            # to fit, and measuring against that bend would keep the wrong size (a short person seen as a tall
-            # one stooping). Standing within UPRIGHT_RATIO of the rest height counts as standing.
-            top = self.roles.top
-            ratio = heights[:, top].mean(1) / self.roles.rest_height[top].mean()
-            heights[ratio > UPRIGHT_RATIO] = self.roles.rest_height
         est = size_from_ground(self.camera, cand.px[m_idx], cand.vis_w[m_idx], self.roles, skel.size_default,
-                               (skel.size_min, skel.size_max), heights)  # fmt: skip
+                               (skel.size_min, skel.size_max))  # fmt: skip
         for s, e in zip(slots, est, strict=True):
             if np.isfinite(e):
                 sl.size_samples[s].append(float(e))

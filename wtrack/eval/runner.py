@@ -36,7 +36,7 @@ CONFIGS = {
     "default": lambda: TrackerConfig(),
     "default, no smoothness": lambda: TrackerConfig(w_smooth=0.0),
     # The defaults before the learned pose prior (a pull toward the rest pose, lighter smoothing): the gain's baseline.
-    "old defaults": lambda: TrackerConfig(pose_prior="none", w_smooth=0.5, pose_aware_size=False),
+    "old defaults": lambda: TrackerConfig(pose_prior="none", w_smooth=0.5),
     "paper": lambda: TrackerConfig.paper(),
     "paper, default skeleton": lambda: TrackerConfig.paper(adapt_size=False),
     "paper, no root localisation": lambda: TrackerConfig.paper(localize_root=False),
