@@ -363,3 +363,46 @@ def test_cli_track_offline_refines_the_exports(tmp_path, scene, capsys):
 
     for pid in (0, 1):
         assert jitter(off, pid) < 0.8 * jitter(on, pid)
+
+
+def test_cli_set_changes_tracker_settings_and_help_config_lists_them(tmp_path, scene, capsys):
+    """``--set key=value`` reaches the tracker (validated, one-line errors); ``--help-config`` lists every setting."""
+    from wtrack.config import TrackerConfig
+
+    with pytest.raises(SystemExit) as e:
+        main(["track", "--help-config"])
+    assert e.value.code == 0
+    listed = capsys.readouterr().out
+    for name in TrackerConfig.field_names():
+        assert f"  {name} (" in listed
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(scene.camera.to_dict()))
+    # max_age=0 deletes a track the first frame it is unmatched: a person dropped for one frame gets a new id.
+    frames = list(scene.frames)
+    frames[8] = type(frames[8])(frames[8].keypoints[:1], frames[8].confidence[:1], frames[8].layout, index=8)
+    gappy = write_npz(tmp_path / "gap.npz", frames)
+    common = [
+        "track",
+        "--keypoints",
+        str(gappy),
+        "--camera",
+        str(cam),
+        "--fps",
+        "30",
+        "--quiet",
+        "--min-track-frames",
+        "1",
+    ]
+    assert main([*common, "--out", str(tmp_path / "a.json")]) == 0
+    assert main([*common, "--set", "max_age=0", "--set", "reid_frames=0", "--out", str(tmp_path / "b.json")]) == 0
+    ids_a = {p["id"] for f in _result(tmp_path / "a.json")["frames"] for p in f["persons"]}
+    ids_b = {p["id"] for f in _result(tmp_path / "b.json")["frames"] for p in f["persons"]}
+    assert len(ids_b) > len(ids_a)
+    capsys.readouterr()
+    cases = ((["--set", "max_age=x"], "expected an integer"), (["--set", "nope=1"], "no such tracker setting"),
+             (["--set", "alpha=2"], "invalid alpha"), (["--set", "max_age"], "expected key=value"))  # fmt: skip
+    for bad, says in cases:
+        assert main([*common, *bad, "--out", str(tmp_path / "c.json")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "c.json").exists()

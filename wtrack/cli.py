@@ -70,6 +70,37 @@ def _check_options(args) -> None:
         bad("--height", args.height, "is a stature in metres (0.3-3.0)")
 
 
+def _config(args):
+    """The tracker settings: the preset, then --height, then every --set key=value (validated)."""
+    from .config import TrackerConfig, apply_settings
+
+    cfg = TrackerConfig.paper() if args.preset == "paper" else TrackerConfig()
+    if args.height is not None:
+        cfg = cfg.replace(size=args.height)
+    try:
+        return apply_settings(cfg, args.set or [])
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+class _HelpConfig(argparse.Action):
+    """--help-config: every tracker setting with its type, default and meaning, then exit."""
+
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .config import config_fields
+
+        lines = ["tracker settings for --set KEY=VALUE (repeatable; after --preset and --height):", ""]
+        lines += [f"  {name} ({kind}; default {default}): {doc}" for name, kind, default, doc in config_fields()]
+        try:
+            print("\n".join(lines))
+        except BrokenPipeError:  # `| head`: the reader has gone, which is fine
+            sys.stdout = None
+        parser.exit()
+
+
 def _camera(args, size: tuple[int, int]):
     from .camera import DEFAULT_FOV_DEG, Camera
     from .io.camera_files import load_camera
@@ -157,7 +188,6 @@ def _device(name: str) -> str:
 
 
 def cmd_track(args) -> int:
-    from .config import TrackerConfig
     from .export.common import check_writable
     from .offline import OfflineSettings
     from .pipeline import Outputs, run
@@ -185,9 +215,7 @@ def cmd_track(args) -> int:
     if args.height is not None and not (0.3 <= args.height <= 3.0):
         raise UsageError(f"--height is a stature in metres (0.3-3.0), got {args.height}")
     device = _device(args.device)
-    cfg = TrackerConfig.paper() if args.preset == "paper" else TrackerConfig()
-    if args.height is not None:
-        cfg = cfg.replace(size=args.height)
+    cfg = _config(args)
 
     images = None
     source = None
@@ -293,7 +321,6 @@ def cmd_demo(args) -> int:
 def cmd_batch(args) -> int:
     """Many keypoint inputs tracked side by side in one set of arrays; one result JSON per input."""
     from .batch import BatchTracker, slot_bound
-    from .config import TrackerConfig
     from .export import to_json
     from .export.common import check_writable
     from .io.keypoints import open_keypoints
@@ -311,9 +338,7 @@ def cmd_batch(args) -> int:
     for t in targets:
         check_writable(t)
     device = _device(args.device)
-    cfg = TrackerConfig.paper() if args.preset == "paper" else TrackerConfig()
-    if args.height is not None:
-        cfg = cfg.replace(size=args.height)
+    cfg = _config(args)
     size = _parse_size(args.size) if args.size else _guess_size([d for s in seqs for d in s])
     camera = _camera(args, size)
     layout = layouts.pop()
@@ -396,6 +421,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--preview", metavar="out.mp4", help="preview video with the reprojected skeletons")
     t.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
     t.add_argument("--preset", choices=["default", "paper"], default="default", help="tracker settings")
+    t.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="one tracker setting (repeatable), e.g. --set max_age=10 --set w_smooth=1; see --help-config",
+    )
+    t.add_argument("--help-config", action=_HelpConfig, help="list every tracker setting for --set, and exit")
     t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     t.add_argument("--layout", metavar="NAME", help="keypoint layout of the input (read from the input)")
     t.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
@@ -450,6 +482,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--height", type=float, metavar="M", help="stature of every person [m]")
     b.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
     b.add_argument("--preset", choices=["default", "paper"], default="default", help="tracker settings")
+    b.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="one tracker setting (repeatable), e.g. --set max_age=10 --set w_smooth=1; see --help-config",
+    )
+    b.add_argument("--help-config", action=_HelpConfig, help="list every tracker setting for --set, and exit")
     b.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     b.set_defaults(func=cmd_batch)
 

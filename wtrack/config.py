@@ -25,7 +25,8 @@ class TrackerConfig:
     """Weight w_L of the joint-limit term E_L (paper: 0.1)."""
     w_smooth: float | None = None
     """Weight w_A of the smoothness term E_A against the constant-velocity prediction (paper: 0.05); None takes
-    the skeleton file's suggestion (human: 1.0, chosen on wtrack eval with the learned prior), else 0.5."""
+    the skeleton file's suggestion (human: 0.5; 1.0 cuts the acceleration error 47 → 42 mm/frame² on wtrack eval
+    but raises the root error 123 → 147 mm), else 0.5."""
     w_pose: float | None = None
     """Weight w_P of a pull of every joint angle (and the root's tilt) toward the rest pose (not in the paper: 0
     there). It keeps weakly observed angles (depth-ambiguous bends, twists) from drifting under detector noise and
@@ -176,3 +177,97 @@ class TrackerConfig:
     @classmethod
     def field_names(cls) -> list[str]:
         return [f.name for f in fields(cls)]
+
+
+def config_fields() -> list[tuple[str, str, object, str]]:
+    """(name, type, default, first sentence of its docstring) of every :class:`TrackerConfig` setting."""
+    import ast
+    import inspect
+    import typing
+
+    hints = typing.get_type_hints(TrackerConfig)
+    tree = ast.parse(inspect.getsource(TrackerConfig))
+    docs: dict[str, str] = {}
+    body = tree.body[0].body
+    for a, b in zip(body, body[1:], strict=False):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+            docs[a.target.id] = " ".join(str(b.value.value).split()).split(". ")[0].rstrip(".")
+    defaults = TrackerConfig()
+    out = []
+    for f in fields(TrackerConfig):
+        import typing as _t
+
+        args = [a for a in _t.get_args(hints[f.name]) if a is not type(None)] or [hints[f.name]]
+        name = _kind(args[0]).removeprefix("a ").removeprefix("an ")
+        if type(None) in _t.get_args(hints[f.name]):
+            name += " or none"
+        default = getattr(defaults, f.name)
+        out.append((f.name, name, default.value if isinstance(default, Enum) else default, docs.get(f.name, "")))
+    return out
+
+
+def apply_settings(config: TrackerConfig, settings: list[str]) -> TrackerConfig:
+    """``config`` with ``key=value`` settings applied (``--set``); ValueError in one line for an unknown key, a value
+    of the wrong type or one outside its range."""
+    import typing
+
+    hints = typing.get_type_hints(TrackerConfig)
+    changes = {}
+    for item in settings:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: expected key=value (see --help-config)")
+        if key not in hints:
+            raise ValueError(f"--set {key}: no such tracker setting (see --help-config)")
+        changes[key] = _coerce(key, text, hints[key])
+    try:
+        return replace(config, **changes)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"--set: {e}") from None
+
+
+def _coerce(key: str, text: str, hint) -> object:
+    import types
+    import typing
+
+    args = typing.get_args(hint)
+    optional = type(None) in args
+    if key == "pose_prior":  # "none" is a value here (no learned prior); the skeleton's own prior is "default"
+        return None if text.lower() == "default" else text
+    if optional and text.lower() in ("none", "null", ""):
+        return None
+    base = next((a for a in args if a is not type(None)), hint) if args else hint
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        # Solver | str and the like: the first non-None member decides.
+        base = next(a for a in args if a is not type(None))
+    try:
+        if base is bool:
+            low = text.lower()
+            if low not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
+                raise ValueError
+            return low in ("true", "1", "yes", "on")
+        if base is int:
+            return int(text)
+        if base is float:
+            v = float(text)
+            if v != v or v in (float("inf"), float("-inf")):
+                raise ValueError
+            return v
+        if isinstance(base, type) and issubclass(base, Enum):
+            return base(text)
+        return text
+    except ValueError:
+        raise ValueError(f"--set {key}={text}: expected {_kind(base)}{' or none' if optional else ''}") from None
+
+
+def _kind(base) -> str:
+    if base is bool:
+        return "true or false"
+    if base is int:
+        return "an integer"
+    if base is float:
+        return "a finite number"
+    if isinstance(base, type) and issubclass(base, Enum):
+        return "one of " + ", ".join(m.value for m in base)
+    return "text"

@@ -35,8 +35,8 @@ MOCAP = "data/mocap"
 CONFIGS = {
     "default": lambda: TrackerConfig(),
     "default, no smoothness": lambda: TrackerConfig(w_smooth=0.0),
-    # The defaults before the learned pose prior (a pull toward the rest pose, lighter smoothing): the gain's baseline.
-    "old defaults": lambda: TrackerConfig(pose_prior="none", w_smooth=0.5),
+    # The defaults before the learned pose prior (a pull toward the rest pose alone): the gain's baseline.
+    "old defaults": lambda: TrackerConfig(pose_prior="none"),
     "paper": lambda: TrackerConfig.paper(),
     "paper, default skeleton": lambda: TrackerConfig.paper(adapt_size=False),
     "paper, no root localisation": lambda: TrackerConfig.paper(localize_root=False),
