@@ -415,7 +415,7 @@ def test_outputs_are_written_as_one_set(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert main(args) == 0
     assert json.loads((out / "r.json").read_text())["format"] == "wtrack.tracks/1"
-    assert sorted(p.name for p in (out / "bvh").iterdir()) == ["notes.txt", "person_0.bvh"]
+    assert sorted(p.name for p in (out / "bvh").iterdir()) == ["index.json", "notes.txt", "person_0.bvh"]
 
 
 def test_a_killed_runs_temporaries_are_cleaned_up(tmp_path):

@@ -406,3 +406,42 @@ def test_cli_set_changes_tracker_settings_and_help_config_lists_them(tmp_path, s
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and says in err[0], err
     assert not (tmp_path / "c.json").exists()
+
+
+def test_export_selection_on_track_and_batch(tmp_path, scene):
+    """--ids, --frames and --min-track-frames restrict the JSON, USD and BVH of ``wtrack track`` and ``wtrack
+    batch``; batch writes USD and BVH too; a BVH folder's index.json tells where each file starts."""
+    from pxr import Usd, UsdSkel
+
+    npz = write_npz(tmp_path / "kp.npz", scene.frames)
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(scene.camera.to_dict()))
+    common = ["--camera", str(cam), "--fps", "30", "--quiet"]
+    assert main(["track", "--keypoints", str(npz), *common, "--out", str(tmp_path / "all.json")]) == 0
+    ids = sorted({p["id"] for f in _result(tmp_path / "all.json")["frames"] for p in f["persons"]})
+    assert len(ids) == 2
+    keep = ids[1]
+    assert main(["track", "--keypoints", str(npz), *common, "--ids", str(keep), "--frames", "5:15",
+                 "--out", str(tmp_path / "sel.json"), "--usd", str(tmp_path / "sel.usda"),
+                 "--bvh", str(tmp_path / "bvh")]) == 0  # fmt: skip
+    doc = _result(tmp_path / "sel.json")
+    assert [f["index"] for f in doc["frames"]] == list(range(5, 15))
+    assert {p["id"] for f in doc["frames"] for p in f["persons"]} == {keep}
+    stage = Usd.Stage.Open(str(tmp_path / "sel.usda"))
+    assert len([p for p in stage.Traverse() if p.IsA(UsdSkel.Root)]) == 1
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (5, 14)
+    index = json.loads((tmp_path / "bvh" / "index.json").read_text())
+    on_disk = [p.name for p in (tmp_path / "bvh").glob("*.bvh")]
+    assert [e["file"] for e in index["files"]] == [f"person_{keep}.bvh"] == on_disk
+    assert index["files"][0]["first_frame"] == 5 and index["files"][0]["frames"] == 10
+    # batch: the same selection, and every format
+    out = tmp_path / "batch"
+    assert main(["batch", str(npz), *common[:-1], "--out-dir", str(out), "--formats", "json,usd,bvh", "--ids",
+                 str(keep), "--frames", "5:15"]) == 0  # fmt: skip
+    bdoc = _result(out / "kp.json")
+    assert [f["index"] for f in bdoc["frames"]] == list(range(5, 15))
+    assert {p["id"] for f in bdoc["frames"] for p in f["persons"]} == {keep}
+    assert (out / "kp.usda").is_file() and [p.name for p in (out / "kp_bvh").glob("*.bvh")] == [f"person_{keep}.bvh"]
+    for bad in (["--ids", "a,b"], ["--frames", "9:3"], ["--frames", "x"], ["--min-track-frames", "-1"]):
+        assert main(["track", "--keypoints", str(npz), *common, *bad, "--out", str(tmp_path / "x.json")]) == 2
+    assert main(["batch", str(npz), *common[:-1], "--out-dir", str(out), "--formats", "fbx"]) == 2

@@ -70,6 +70,47 @@ def _check_options(args) -> None:
         bad("--height", args.height, "is a stature in metres (0.3-3.0)")
 
 
+def _selection(args) -> tuple[set[int] | None, tuple[int | None, int | None] | None]:
+    """--ids and --frames as (ids, (first, end)), validated."""
+    ids = None
+    if args.ids is not None:
+        try:
+            ids = {int(x) for x in args.ids.split(",") if x.strip()}
+        except ValueError:
+            raise UsageError(f"--ids {args.ids}: expected track ids separated by commas, e.g. 0,3") from None
+        if not ids or min(ids) < 0:
+            raise UsageError(f"--ids {args.ids}: expected track ids >= 0 separated by commas, e.g. 0,3")
+    frames = None
+    if args.frames is not None:
+        a, sep, b = args.frames.partition(":")
+        try:
+            lo = int(a) if a.strip() else None
+            hi = int(b) if b.strip() else None
+        except ValueError:
+            lo = hi = -1
+        if not sep or (lo is not None and lo < 0) or (hi is not None and hi < 0) or (
+                lo is not None and hi is not None and hi <= lo):  # fmt: skip
+            raise UsageError(f"--frames {args.frames}: expected FIRST:END input frame numbers (END excluded, "
+                             "either may be left out), e.g. 100:400")  # fmt: skip
+        frames = (lo, hi)
+    if args.min_track_frames < 0:
+        raise UsageError(f"--min-track-frames must be >= 0, got {args.min_track_frames}")
+    return ids, frames
+
+
+def _add_selection(p) -> None:
+    p.add_argument(
+        "--min-track-frames",
+        type=int,
+        default=10,
+        metavar="N",
+        help="leave tracks fitted in fewer than N frames out of the exports (default 10; 0 keeps all)",
+    )
+    p.add_argument("--ids", metavar="I,J", help="export only these track ids (see a first run's summary)")
+    p.add_argument("--frames", metavar="FIRST:END",
+                   help="export only input frames FIRST <= n < END (either side may be omitted: 100:)")  # fmt: skip
+
+
 def _config(args):
     """The tracker settings: the preset, then --height, then every --set key=value (validated)."""
     from .config import TrackerConfig, apply_settings
@@ -202,8 +243,7 @@ def cmd_track(args) -> int:
         preview=Path(args.preview) if args.preview else None,
         min_track_frames=args.min_track_frames,
     )
-    if args.min_track_frames < 0:
-        raise UsageError(f"--min-track-frames must be >= 0, got {args.min_track_frames}")
+    outputs.ids, outputs.frames = _selection(args)
     if not any((outputs.json, outputs.usd, outputs.bvh, outputs.preview)):
         outputs.json = Path("wtrack_result.json")
         _warn(f"no output given: writing {outputs.json} (see --out, --usd, --bvh, --preview)")
@@ -321,8 +361,8 @@ def cmd_demo(args) -> int:
 def cmd_batch(args) -> int:
     """Many keypoint inputs tracked side by side in one set of arrays; one result JSON per input."""
     from .batch import BatchTracker, slot_bound
-    from .export import to_json
-    from .export.common import check_writable
+    from .export import to_bvh, to_json, to_usd
+    from .export.common import OutputSet, check_writable
     from .io.keypoints import open_keypoints
     from .record import Recording
 
@@ -334,9 +374,15 @@ def cmd_batch(args) -> int:
     names = [Path(p).stem or Path(p).name for p in args.keypoints]
     if len(set(names)) != len(names):
         raise UsageError("two inputs share a name; their result files would collide")
-    targets = [out_dir / f"{n}.json" for n in names]
-    for t in targets:
-        check_writable(t)
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    unknown = [f for f in formats if f not in ("json", "usd", "bvh")]
+    if unknown or not formats:
+        raise UsageError(f"--formats {args.formats}: choose from json, usd, bvh (comma-separated)")
+    ids, selected_frames = _selection(args)
+    for n in names:
+        for f in formats:
+            check_writable(out_dir / {"json": f"{n}.json", "usd": f"{n}.usda", "bvh": f"{n}_bvh"}[f],
+                           directory=f == "bvh")  # fmt: skip
     device = _device(args.device)
     cfg = _config(args)
     size = _parse_size(args.size) if args.size else _guess_size([d for s in seqs for d in s])
@@ -356,11 +402,21 @@ def cmd_batch(args) -> int:
                 recs[i].add(step[i].index if step[i].index is not None else f, states)
                 person_frames += len(states)
     dt = time.perf_counter() - t0
-    for rec, t in zip(recs, targets, strict=True):
-        to_json(rec, t)
+    written = 0
+    for rec, n in zip(recs, names, strict=True):
+        shown = rec.for_export(min(args.min_track_frames, len(rec.frame_indices))).select(ids, selected_frames)
+        with OutputSet() as files:  # one input's files appear together or not at all
+            if "json" in formats:
+                to_json(shown, files.file(out_dir / f"{n}.json"))
+            if "usd" in formats:
+                to_usd(shown, files.file(out_dir / f"{n}.usda"))
+            if "bvh" in formats:
+                to_bvh(shown, files.folder(out_dir / f"{n}_bvh"))
+            files.commit()
+        written += len(formats)
     rate = person_frames / max(dt, 1e-9)
     print(f"{len(seqs)} sequences, {frames} frame steps, {person_frames} person-frames in {dt:.2f} s "
-          f"({rate:,.0f} person-frames/s); wrote {len(targets)} files into {out_dir}")  # fmt: skip
+          f"({rate:,.0f} person-frames/s); wrote {written} outputs into {out_dir}")  # fmt: skip
     return 0
 
 
@@ -442,13 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not estimate the floor (and focal length) from the people seen",
     )
-    t.add_argument(
-        "--min-track-frames",
-        type=int,
-        default=10,
-        metavar="N",
-        help="leave tracks fitted in fewer than N frames out of the JSON, USD and BVH (default 10; 0 keeps all)",
-    )
+    _add_selection(t)
     t.add_argument(
         "--estimate-focal",
         action="store_true",
@@ -490,6 +540,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--help-config", action=_HelpConfig, help="list every tracker setting for --set, and exit")
     b.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
+    b.add_argument(
+        "--formats",
+        default="json",
+        metavar="json,usd,bvh",
+        help="what to write per input: <name>.json, <name>.usda, <name>_bvh/ (default json)",
+    )
+    _add_selection(b)
     b.set_defaults(func=cmd_batch)
 
     e = sub.add_parser("eval", help="accuracy on motion-capture scenes, configurations side by side")

@@ -32,6 +32,15 @@ class Outputs:
     preview_size: tuple[int, int] | None = None
     min_track_frames: int = 0
     """Tracks fitted in fewer frames are left out of JSON, USD and BVH (see :meth:`Recording.for_export`)."""
+    ids: set[int] | None = None
+    """Only these track ids in every output (the preview included); all when None."""
+    frames: tuple[int | None, int | None] | None = None
+    """Only input frames first ≤ n < end in every output; either side open when None."""
+
+    def selects(self, frame: int) -> bool:
+        """Whether input frame number ``frame`` is in the selected range."""
+        lo, hi = self.frames if self.frames is not None else (None, None)
+        return (lo is None or frame >= lo) and (hi is None or frame < hi)
 
     def check(self) -> None:
         """Refuse unwritable outputs before any work is done."""
@@ -249,8 +258,9 @@ def run(
                         if offline is not None:
                             kept.append((det.index if det.index is not None else n, states))
                         summary.frames = n + 1
-                    if preview is not None:
-                        preview.write(image, states)
+                    if preview is not None and outputs.selects(det.index if det.index is not None else n):
+                        shown_states = states if outputs.ids is None else [s for s in states if s.id in outputs.ids]
+                        preview.write(image, shown_states)
                     if on_frame is not None:
                         on_frame(det, states)
                     ids.update(s.id for s in states)
@@ -276,7 +286,7 @@ def run(
             if summary.offline_ms is not None:
                 stats["summary"]["offline_ms"] = summary.offline_ms
             # On an input shorter than the minimum, a track seen throughout is kept.
-            shown = rec.for_export(min(outputs.min_track_frames, summary.frames))
+            shown = rec.for_export(min(outputs.min_track_frames, summary.frames)).select(outputs.ids, outputs.frames)
             summary.exported = len(shown.tracks)
             with OutputSet() as files:  # all or nothing: renamed together once every export has succeeded
                 if outputs.json is not None:

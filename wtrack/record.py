@@ -102,6 +102,27 @@ class Recording:
                 out.tracks[tid] = kept
         return out
 
+    def select(self, ids: set[int] | None = None, frames: tuple[int | None, int | None] | None = None) -> Recording:
+        """The recording restricted to track ``ids`` (all when None) and input frame numbers ``frames`` = (first,
+        end): first ≤ frame < end, either side open when None. Tracks left without frames are dropped."""
+        lo, hi = frames if frames is not None else (None, None)
+
+        def keep(f: int) -> bool:
+            return (lo is None or f >= lo) and (hi is None or f < hi)
+
+        out = Recording(self.skeleton, self.camera, self.fps, self.layout)
+        out.frame_indices = [f for f in self.frame_indices if keep(f)]
+        for tid, t in self.tracks.items():
+            if ids is not None and tid not in ids:
+                continue
+            idx = [i for i, f in enumerate(t.frames) if keep(f)]
+            if not idx:
+                continue
+            out.tracks[tid] = Track(t.id, t.size, t.root_base, [t.frames[i] for i in idx], [t.dof[i] for i in idx],
+                                    [t.joints_cam[i] for i in idx], [t.keypoints_2d[i] for i in idx],
+                                    [t.status[i] for i in idx], [t.confidence[i] for i in idx])  # fmt: skip
+        return out
+
     @property
     def frame_range(self) -> tuple[int, int]:
         """(first, last) input frame numbers, (0, 0) when empty."""

@@ -9,6 +9,7 @@ channels zero the skeleton stands in its body frame (left = +x, up = +y, forward
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -87,13 +88,27 @@ def bvh_text(recording: Recording, track: Track) -> str:
 
 
 def to_bvh(recording: Recording, directory: str | Path, *, prefix: str = "person") -> list[Path]:
-    """Write ``<directory>/<prefix>_<id>.bvh`` for every track (atomically). Returns the paths."""
+    """Write ``<directory>/<prefix>_<id>.bvh`` for every track, and ``index.json`` saying where each starts
+    (atomically). Returns the BVH paths.
+
+    BVH has no field for a start time, so a track that enters late would lose its place on the video's timeline:
+    ``index.json`` (``wtrack.bvh-index/1``) gives, per file, the track id, the input frame number of its first
+    BVH frame, its frame count and the frame rate (docs/FORMATS.md).
+    """
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    out = []
+    out, entries = [], []
+    first = recording.frame_range[0]
     for track in sorted(recording.tracks.values(), key=lambda t: t.id):
         p = d / f"{prefix}_{track.id}.bvh"
+        text = bvh_text(recording, track)
         with atomic_path(p) as tmp:
-            tmp.write_text(bvh_text(recording, track))
+            tmp.write_text(text)
         out.append(p)
+        frames = int(text.split("Frames: ", 1)[1].split("\n", 1)[0])
+        entries.append({"file": p.name, "id": track.id, "first_frame": int(track.frames[0]), "frames": frames,
+                        "start_seconds": (int(track.frames[0]) - first) / recording.fps})  # fmt: skip
+    index = {"format": "wtrack.bvh-index/1", "fps": recording.fps, "first_input_frame": first, "files": entries}
+    with atomic_path(d / "index.json") as tmp:
+        tmp.write_text(json.dumps(index, indent=1) + "\n")
     return out
