@@ -19,7 +19,7 @@ def _person(seed=0):
 
 
 def _state(track_id, joints, detection=0, size=1.7):
-    return SimpleNamespace(id=track_id, joints_cam=joints, detection=detection, size=size)
+    return SimpleNamespace(id=track_id, joints_cam=joints, detection=detection, size=size, height=size)
 
 
 def test_zero_error_for_the_truth():

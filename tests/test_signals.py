@@ -40,7 +40,7 @@ def test_a_signal_while_tracking_writes_what_was_tracked(tmp_path, signum, code)
     from pxr import Usd
 
     assert Usd.Stage.Open(str(out / "r.usda")).GetPrimAtPath("/World/Person_0")
-    assert sorted(p.name for p in (out / "bvh").iterdir()) == ["person_0.bvh", "person_1.bvh"]
+    assert sorted(p.name for p in (out / "bvh").iterdir()) == ["index.json", "person_0.bvh", "person_1.bvh"]
     assert not [p for p in out.rglob("*") if p.name.startswith(".") or p.suffix == ".tmp"]
 
 

@@ -146,3 +146,20 @@ def test_joint_names_that_break_bvh_or_usd_are_refused(tmp_path, name):
     p.write_text(json.dumps(doc))
     with pytest.raises(ValueError, match="s.json.*(names use letters|non-empty)"):
         load_skeleton(p)
+
+
+def test_stature_follows_the_segment_scales():
+    """Skeleton.stature: the rest skeleton's vertical extent with segment scales applied, against FK of it."""
+    from wtrack.kernels import DofKind
+
+    skel = load_skeleton()
+    scale = np.flatnonzero(skel.dof_kind == DofKind.SCALE)
+    rng = np.random.default_rng(0)
+    sites = np.arange(skel.site_count)
+    for _ in range(5):
+        dof = np.zeros(skel.dof_count)
+        dof[scale] = rng.uniform(-0.1, 0.1, len(scale))
+        jp, jr = skel.forward_kinematics(dof, 1.8, np.array([0.0, 0.0, 0.0, 1.0]))
+        y = skel.site_positions(jp, jr, 1.8, sites)[:, 1]
+        assert skel.stature(1.8, dof) == pytest.approx(y.max() - y.min(), rel=2e-3)
+    assert skel.stature(1.8, np.zeros(skel.dof_count)) == pytest.approx(1.8 * skel.rest_extent())

@@ -195,6 +195,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             out_states[fi][k] = replace(
                 old,
                 size=size,
+                stature=float(skel.stature(size, theta[n])),
                 dof=theta[n].copy(),
                 joints_cam=joints[n].copy(),
                 joints_world=cam.cam_to_world(joints[n]) if cam.has_extrinsics else None,

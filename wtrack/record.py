@@ -151,6 +151,11 @@ class Recording:
         dof[:, scale] = dof[-1, scale]  # the final segment lengths too
         return self.skeleton.forward_kinematics(dof, track.size, track.root_base)
 
+    def stature(self, track: Track) -> float:
+        """The track's exported height [m]: its final size with its final segment scales (the rest skeleton's
+        vertical extent, as the exports build it)."""
+        return float(self.skeleton.stature(track.size, np.asarray(track.dof[-1])))
+
     def bone_offsets(self, track: Track) -> np.ndarray:
         """The track's final personalised rest bones [m], [J, 3] (size and segment scales)."""
         skel = self.skeleton

@@ -191,6 +191,36 @@ class Skeleton:
         off = self.site_fraction[sites] * size[..., None, None]
         return joint_pos[..., j, :] + np.einsum("...kab,...kb->...ka", joint_rot[..., j, :, :], off)
 
+    def stature(self, size: float | np.ndarray, dof: np.ndarray) -> np.ndarray:
+        """The personalised skeleton's vertical extent at rest [m] (a human's stature): ``size`` [m] with the segment
+        scales of ``dof`` [..., D] applied. Linear in the scales while they are small, so cheap per frame."""
+        grad = self._stature_gradient()
+        return np.asarray(size) * (1.0 + np.asarray(dof)[..., self.dof_kind == DofKind.SCALE] @ grad)
+
+    def _stature_gradient(self) -> np.ndarray:
+        """d(extent)/d(scale) / extent for each scale DOF, by differences of the rest pose (cached)."""
+        cached = getattr(self, "_stature_grad", None)
+        if cached is not None:
+            return cached
+        scales = np.flatnonzero(self.dof_kind == DofKind.SCALE)
+        base = np.array([0.0, 0.0, 0.0, 1.0])
+        sites = np.arange(self.site_count)
+
+        def extent(dof):
+            jp, jr = self.forward_kinematics(dof, 1.0, base)
+            y = self.site_positions(jp, jr, 1.0, sites)[:, 1]
+            return y.max() - y.min()
+
+        zero = np.zeros(self.dof_count)
+        e0 = extent(zero)
+        grad = np.zeros(len(scales))
+        for i, d in enumerate(scales):
+            dof = zero.copy()
+            dof[d] = 0.01
+            grad[i] = (extent(dof) - e0) / 0.01 / max(e0, 1e-12)
+        self._stature_grad = grad
+        return grad
+
     def rest_extent(self) -> float:
         """Vertical extent of the rest pose (sites included) in fractions of size; 1.0 for a human's stature."""
         y = np.concatenate([self.rest_joint_positions()[:, 1], self.rest_site_positions()[:, 1]])

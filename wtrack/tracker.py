@@ -356,6 +356,7 @@ class Tracker:
                     time_since_update=int(sl.time_since_update[s]),
                     detection=det_index,
                     root_base=sl.base[s].copy(),
+                    stature=float(self.skeleton.stature(sl.size[s], sl.hist1[s])),
                 )
             )
         out.sort(key=lambda p: p.id)

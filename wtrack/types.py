@@ -105,8 +105,11 @@ class PersonState:
     time_since_update: int
     detection: int = -1
     root_base: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    stature: float | None = None
+    """The personalised skeleton's height at rest [m]: ``size`` with the track's segment scales applied (a person
+    whose legs were fitted 5% longer than the table's is that much taller); None where not computed."""
 
     @property
     def height(self) -> float:
-        """Alias of ``size`` for human skeletons [m]."""
-        return self.size
+        """A human's height [m]: the personalised skeleton's ``stature`` (``size`` where not computed)."""
+        return self.stature if self.stature is not None else self.size

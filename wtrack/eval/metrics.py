@@ -83,7 +83,7 @@ class SequenceScorer:
                 continue
             matched[pid] = s.id
             self._track_truths.setdefault(s.id, set()).add(pid)
-            self._track_size[s.id] = s.size
+            self._track_size[s.id] = s.height
             self.records.append(PersonFrame(frame, pid, s.id, np.asarray(s.joints_cam), truth_joints[pid]))
             prev = self._last_track.get(pid)
             if prev is not None and prev != s.id:

@@ -29,11 +29,12 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
     by_frame: dict[int, list] = {i: [] for i in recording.frame_indices}
     for t in recording.tracks.values():
         joints, _ = recording.skeleton_pose(t)
+        height = round(recording.stature(t), 4)
         for k, f in enumerate(t.frames):
             person = {
                 "id": t.id,
                 "status": t.status[k],
-                "height": round(float(t.size), 4),
+                "height": height,
                 "confidence": round(t.confidence[k], 4),
                 "joints_cam": _r(joints[k]),
             }
@@ -52,7 +53,7 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
         "units": "metres; camera frame x right, y down, z forward; world frame Z up, floor z = 0",
         "camera": cam.to_dict(),
         "tracks": [
-            {"id": t.id, "height": round(float(t.size), 4), "first": t.frames[0], "last": t.frames[-1]}
+            {"id": t.id, "height": round(recording.stature(t), 4), "first": t.frames[0], "last": t.frames[-1]}
             for t in sorted(recording.tracks.values(), key=lambda t: t.id)
         ],
         "frames": [{"index": i, "persons": sorted(by_frame[i], key=lambda p: p["id"])} for i in sorted(set(by_frame))],

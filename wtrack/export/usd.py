@@ -146,7 +146,7 @@ def to_usd(recording: Recording, path: str | Path, *, camera: bool = True) -> Pa
         for track in sorted(recording.tracks.values(), key=lambda t: t.id):
             root = UsdSkel.Root.Define(stage, f"/World/Person_{track.id}")
             root.GetPrim().SetCustomDataByKey("wtrack:track_id", int(track.id))
-            root.GetPrim().SetCustomDataByKey("wtrack:height_m", float(track.size))
+            root.GetPrim().SetCustomDataByKey("wtrack:height_m", recording.stature(track))
             sk = UsdSkel.Skeleton.Define(stage, root.GetPath().AppendChild("Skeleton"))
             sk.CreateJointsAttr(joints)
             sk.CreateJointNamesAttr(Vt.TokenArray(list(skel.joint_names)))
