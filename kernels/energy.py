@@ -8,8 +8,9 @@
     E_F   = Σ_feet min(0, h_k)²,  E_C = h_low²                    (floor: feet not below it, the lowest on it)
 
 E_P's first sum pulls DOFs toward the rest pose; the second is the learned Gaussian-mixture prior over the DOFs it
-covers (δ_k = θ − μ_k; :mod:`wtrack.prior`), its weight folded into P_k and c_k; the best component k is taken at
-every evaluation and the step is the exact Gauss–Newton step of that quadratic.
+covers (δ_k = θ − μ_k; :mod:`wtrack.prior`), its weight folded into P_k and c_k. ``energy()`` takes the best
+component; the solvers take it at each frame's warm start and keep it for the frame (:func:`prior_component`),
+and the step is the exact Gauss–Newton step of that quadratic.
 
 E_F and E_C (not in the paper) act where a floor is known: h_k is a foot keypoint's height above the floor minus its
 height when standing [m], and h_low the lowest of them. E also subtracts w_F·E_F + w_C·E_C.
@@ -65,25 +66,40 @@ def person_dof_terms(p: int, d: int, model: ModelArrays, inputs_in: PersonInputs
 
 
 @wp.func
-def prior_component(p: int, model: ModelArrays, dof_in: wp.array2d(dtype=float)) -> wp.vec2:
-    """(k, cost) of the learned pose prior's best component at person p's pose: min_k δ_kᵀP_kδ_k + c_k.
-
-    k = -1 and cost 0 where the model has no learned prior. Costs n²/2 multiply-adds per component (n covered DOFs).
-    """
-    best = int(-1)  # noqa: UP018 (a dynamic Warp variable)
-    low = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+def prior_cost(p: int, k: int, model: ModelArrays, dof_in: wp.array2d(dtype=float)) -> float:
+    """δ_kᵀP_kδ_k + c_k of the learned prior's component k at person p's pose (n²/2 multiply-adds)."""
+    c = model.prior_const[k]
     n = model.prior_dof.shape[0]
-    for k in range(model.prior_const.shape[0]):
-        c = model.prior_const[k]
-        for i in range(n):
-            a = model.prior_dof[i]
-            da = dof_in[p, a] - model.prior_mean[k, a]
-            acc = 0.5 * model.prior_prec[k, a, a] * da
-            for j in range(i):
-                b = model.prior_dof[j]
-                acc += model.prior_prec[k, a, b] * (dof_in[p, b] - model.prior_mean[k, b])
-            c += 2.0 * da * acc
-        if best < 0 or c < low:
+    for i in range(n):
+        a = model.prior_dof[i]
+        da = dof_in[p, a] - model.prior_mean[k, a]
+        acc = 0.5 * model.prior_prec[k, a, a] * da
+        for j in range(i):
+            b = model.prior_dof[j]
+            acc += model.prior_prec[k, a, b] * (dof_in[p, b] - model.prior_mean[k, b])
+        c += 2.0 * da * acc
+    return c
+
+
+@wp.func
+def prior_component(p: int, model: ModelArrays, dof_in: wp.array2d(dtype=float), k_fixed: int) -> wp.vec2:
+    """(k, cost) of the learned pose prior at person p's pose: component ``k_fixed``, or with ``k_fixed`` = -1 the
+    best one, min_k δ_kᵀP_kδ_k + c_k. k = -1 and cost 0 where the model has no learned prior.
+
+    The solvers choose k once per frame, at the warm start (the best component's choice costs K times one
+    component's, which on a GPU thread is the frame's largest serial cost), and keep it for the frame's iterations:
+    every step is judged on one quadratic.
+    """
+    K = model.prior_const.shape[0]
+    if K == 0:
+        return wp.vec2(-1.0, 0.0)
+    if k_fixed >= 0:
+        return wp.vec2(float(k_fixed), prior_cost(p, k_fixed, model, dof_in))
+    best = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    low = prior_cost(p, 0, model, dof_in)
+    for k in range(1, K):
+        c = prior_cost(p, k, model, dof_in)
+        if c < low:
             best = k
             low = c
     return wp.vec2(float(best), low)
@@ -156,9 +172,10 @@ def keypoint_residual(p: int, k: int, model: ModelArrays, inputs_in: PersonInput
 @wp.func
 def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float),
                      kin_in: Kinematics, w_limit: float, w_pose: float, w_floor: float, w_contact: float,
-                     r2_out: wp.array2d(dtype=float)) -> wp.vec2:  # fmt: skip
+                     prior_k: int, r2_out: wp.array2d(dtype=float)) -> wp.vec2:  # fmt: skip
     """Squared reprojection errors [px²] into r2_out[p]; returns (the σ-independent part of the cost
-    w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C, the learned prior's best component k or -1)."""
+    w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C, the learned prior's component k or -1). ``prior_k``: the
+    component to use, -1 for the best (see :func:`prior_component`)."""
     lowest = lowest_contact(p, model, inputs_in, kin_in)
     prior = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for k in range(model.kp_joint.shape[0]):
@@ -169,7 +186,7 @@ def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in
             prior += contact_weight(h, k == lowest, w_floor, w_contact) * h * h
     for d in range(dof_in.shape[1]):
         prior += person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)[0]
-    learned = prior_component(p, model, dof_in)
+    learned = prior_component(p, model, dof_in, prior_k)
     return wp.vec2(prior + learned[1], learned[0])
 
 
@@ -208,9 +225,10 @@ def keypoint_linearisation(p: int, k: int, x: wp.vec3, sigma_p: float, inputs_in
 @wp.func
 def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: PersonInputs,
                      dof_in: wp.array2d(dtype=float), kin_in: Kinematics, w_limit: float, w_pose: float,
-                     w_floor: float, w_contact: float, rows: wp.array2d(dtype=wp.vec2),
+                     w_floor: float, w_contact: float, prior_k: int, rows: wp.array2d(dtype=wp.vec2),
                      hess_out: wp.array3d(dtype=float), grad_out: wp.array2d(dtype=float)):  # fmt: skip
-    """g = ½∇F and the lower triangle of H (see the module docstring) of person p, by one thread.
+    """g = ½∇F and the lower triangle of H (see the module docstring) of person p, by one thread; ``prior_k`` is
+    the learned prior's component (-1: none).
 
     Only the DOFs on a keypoint's chain have non-zero columns: they are gathered into ``rows[p]`` ([P, C]
     scratch), so the rank-2 update touches C² entries instead of D².
@@ -272,7 +290,7 @@ def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: Pers
         t = person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)
         hess_out[p, d, d] = hess_out[p, d, d] + t[2]
         grad_out[p, d] = grad_out[p, d] + t[1]
-    k = int(prior_component(p, model, dof_in)[0])
+    k = prior_k
     if k >= 0:
         # The best component's quadratic: ½∇ = P_k δ_k, ½∇² = P_k (dense over the covered DOFs, ascending).
         for i in range(model.prior_dof.shape[0]):
@@ -291,7 +309,8 @@ def _energy(model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtyp
     if inputs_in.active[p] == 0:
         return
     fk_person(p, model, inputs_in, dof_in, kin_out)
-    prior = person_residuals(p, model, inputs_in, dof_in, kin_out, w_limit, w_pose, w_floor, w_contact, r2_out)[0]
+    prior = person_residuals(p, model, inputs_in, dof_in, kin_out, w_limit, w_pose, w_floor, w_contact, -1,
+                             r2_out)[0]  # fmt: skip
     f = fit_total(p, inputs_in.sigma[p], inputs_in.obs_w, r2_out) + prior
     energy_out[p] = weight_total(p, inputs_in.obs_w) - f
 

@@ -77,8 +77,15 @@ def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float,
     else:
         sc.lam[p] = lm_lambda
     fk_person(p, model, inputs_in, dof_out, kin_out)
-    res = person_residuals(p, model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor, w_contact, sc.kp_r2)
+    # The learned prior's component: chosen at the warm start (it = 0), kept for the frame's iterations.
+    k_use = int(-1)  # noqa: UP018 (a dynamic Warp variable)
+    if it > 0:
+        k_use = sc.prior_k[p]
+    res = person_residuals(p, model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor, w_contact, k_use,
+                           sc.kp_r2)  # fmt: skip
     prior = res[0]
+    if it == 0:
+        sc.prior_k[p] = int(res[1])
     # A step is judged at the σ it was computed for; the best pose's residuals are kept, so its cost at that σ is
     # exact even while σ anneals.
     s0, s1 = inputs_in.sigma_start[p], inputs_in.sigma[p]
@@ -89,7 +96,6 @@ def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float,
         accept = f < fit_total(p, s_step, inputs_in.obs_w, sc.best_r2) + sc.prior_best[p]
     if accept:
         sc.prior_best[p] = prior
-        sc.prior_k[p] = int(res[1])
         for d in range(D):
             sc.best[p, d] = dof_out[p, d]
         for k in range(sc.kp_r2.shape[1]):

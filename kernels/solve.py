@@ -119,7 +119,7 @@ def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float
             break
         if accept != 0:
             normal_equations(p, sc.sigma_lin[p], model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor,
-                             w_contact, sc.rows, sc.hess, sc.grad)  # fmt: skip
+                             w_contact, sc.prior_k[p], sc.rows, sc.hess, sc.grad)  # fmt: skip
         if use_lm != 0:
             _solve_damped(p, D, sc)
         else:
@@ -136,14 +136,16 @@ def _linearize_thread(w_limit: float, w_pose: float, w_floor: float, w_contact: 
     if inputs_in.active[p] == 0:
         return
     fk_person(p, model, inputs_in, dof_in, kin_out)
+    k = int(prior_component(p, model, dof_in, -1)[0])
+    sc.prior_k[p] = k
     normal_equations(p, inputs_in.sigma[p], model, inputs_in, dof_in, kin_out, w_limit, w_pose, w_floor, w_contact,
-                     sc.rows, sc.hess, sc.grad)  # fmt: skip
+                     k, sc.rows, sc.hess, sc.grad)  # fmt: skip
 
 
 @wp.kernel
 def _prior_component_kernel(model: ModelArrays, dof_in: wp.array2d(dtype=float), prior_k_out: wp.array(dtype=int)):
     p = wp.tid()
-    prior_k_out[p] = int(prior_component(p, model, dof_in)[0])
+    prior_k_out[p] = int(prior_component(p, model, dof_in, -1)[0])
 
 
 def _check(model: Model, data: Data, scratch: SolveScratch) -> None:
