@@ -112,3 +112,18 @@ def test_small_mocap_evaluation():
     assert res["coverage"] >= 0.95
     assert res["mpjpe_mm"] < 120 and res["pa_mpjpe_mm"] < 100
     assert res["height_mm"] < 100
+
+
+def test_a_looped_clip_plays_back_and_forth_without_a_jump():
+    """A short clip repeated in a scene plays forward then backward: consecutive scene frames never show clip frames
+    more than one apart (a wrap-around would teleport the person: a false identity switch)."""
+    from types import SimpleNamespace
+
+    from wtrack.eval.scenes import Placement
+
+    pl = Placement(SimpleNamespace(frames=5), start=3, clip_start=1, loop=True)
+    shown = [pl.clip_frame(f) for f in range(20)]
+    assert shown[:3] == [None, None, None] and shown[3:10] == [1, 2, 3, 4, 3, 2, 1]
+    assert all(abs(a - b) == 1 for a, b in zip(shown[3:], shown[4:], strict=False))
+    once = Placement(SimpleNamespace(frames=5), loop=False)
+    assert [once.clip_frame(f) for f in range(7)] == [0, 1, 2, 3, 4, None, None]

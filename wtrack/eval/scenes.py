@@ -32,9 +32,9 @@ SITE_NOISE = {"l_wrist": 2.0, "r_wrist": 2.0, "l_ankle": 1.6, "r_ankle": 1.6, "l
 @dataclass
 class Placement:
     """One clip in a scene: rotated by ``yaw`` [rad] about world Z, moved by ``shift`` [m], starting at scene frame
-    ``start`` from clip frame ``clip_start`` (``loop`` repeats a short clip). Clips recorded together (the salsa
-    couple) get the same yaw and shift. ``hidden``: scene frames [a, b) in which the person is not detected at all
-    (behind a wall, or out of view) and not scored."""
+    ``start`` from clip frame ``clip_start`` (``loop`` plays a short clip back and forth). Clips recorded together
+    (the salsa couple) get the same yaw and shift. ``hidden``: scene frames [a, b) in which the person is not
+    detected at all (behind a wall, or out of view) and not scored."""
 
     clip: MocapClip
     yaw: float = 0.0
@@ -43,6 +43,21 @@ class Placement:
     clip_start: int = 0
     loop: bool = False
     hidden: tuple[int, int] | None = None
+
+    def clip_frame(self, f: int) -> int | None:
+        """The clip frame shown at scene frame ``f``, None before the start or past the clip's end."""
+        k = f - self.start + self.clip_start
+        if self.loop and self.clip.frames > 1 and f >= self.start:
+            # Back and forth (a palindrome), not from the end back to the start: a wrap-around would teleport the
+            # person in mid-scene, which the tracker rightly takes for someone new (an identity switch that no
+            # real video has).
+            period = 2 * (self.clip.frames - 1)
+            k %= period
+            if k >= self.clip.frames:
+                k = period - k
+        if k < 0 or k >= self.clip.frames or f < self.start:
+            return None
+        return k
 
 
 @dataclass
@@ -132,10 +147,8 @@ def render(
     for f in range(frames):
         people = []
         for pid, pl in enumerate(placements):
-            k = f - pl.start + pl.clip_start
-            if pl.loop:
-                k %= pl.clip.frames
-            if k < 0 or k >= pl.clip.frames or f < pl.start:
+            k = pl.clip_frame(f)
+            if k is None:
                 continue
             if pl.hidden is not None and pl.hidden[0] <= f < pl.hidden[1]:
                 continue
