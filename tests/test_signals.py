@@ -51,3 +51,46 @@ def test_signals_during_writing_wait_for_it():
         time.sleep(0.05)
         finished = True
     assert finished and seen == [signal.SIGTERM]
+
+
+@pytest.mark.parametrize("when", ["tracking", "export", "offline"])
+def test_two_signals_in_a_row_still_leave_complete_outputs(tmp_path, when):
+    """SIGINT then SIGTERM in quick succession — while tracking, while the exports are being written, or during the
+    offline refinement — leave a complete, valid set of outputs (of the frames tracked) and no temporary files:
+    the second signal does not cut the writing short."""
+    frames = 900
+    people = [PersonSpec(1.7, (-2.0, 5.0), (2.0, 5.5)), PersonSpec(1.8, (2.0, 6.0), (-2.0, 6.0), phase=1.0)]
+    write_npz(tmp_path / "kp.npz", make_scene(people, frames, layout="body25", noise_px=1.0).frames, fps=30.0)
+    out = tmp_path / "out"
+    out.mkdir()
+    cmd = [sys.executable, "-m", "wtrack.cli", "track", "--keypoints", str(tmp_path / "kp.npz"), "--size", "1280x720",
+           "--out", str(out / "r.json"), "--usd", str(out / "r.usda"), "--bvh", str(out / "bvh")]  # fmt: skip
+    if when == "offline":
+        cmd.append("--offline")
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    marker = {"tracking": "/900 frames", "export": f"{frames}/{frames} frames", "offline": "refining offline ["}[when]
+    for line in proc.stderr:
+        if marker in line and ("tracking [" in line or when == "offline"):
+            break
+    if when == "tracking":
+        time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode in (130, 143), err
+    doc = json.loads((out / "r.json").read_text())
+    tracked = len(doc["frames"])
+    assert 0 < tracked <= frames
+    if when != "tracking":
+        assert tracked == frames  # the signals came after the last frame: everything is written
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(out / "r.usda"))
+    assert stage.GetPrimAtPath("/World/Person_0") and stage.GetEndTimeCode() == doc["frames"][-1]["index"]
+    bvh = sorted(p.name for p in (out / "bvh").iterdir())
+    assert bvh == ["index.json", "person_0.bvh", "person_1.bvh"]
+    for name in bvh[1:]:
+        text = (out / "bvh" / name).read_text()
+        assert text.startswith("HIERARCHY") and int(text.split("Frames: ")[1].split()[0]) > 0
+    assert not [p for p in out.rglob("*") if p.name.startswith(".") or p.suffix == ".tmp"]
