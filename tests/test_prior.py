@@ -103,6 +103,10 @@ def test_a_skeleton_naming_a_missing_prior_is_refused(tmp_path):
     doc["pose_prior"] = ""
     path.write_text(json.dumps(doc))
     assert load_skeleton(path).pose_prior == ""
+    # A copy of the shipped file, elsewhere, still finds the shipped prior it names.
+    doc["pose_prior"] = "../priors/human26_cmu_gmm.npz"
+    path.write_text(json.dumps(doc))
+    assert Path(load_skeleton(path).pose_prior).name == "human26_cmu_gmm.npz"
 
 
 def test_em_recovers_a_known_mixture():

@@ -293,7 +293,11 @@ def _pose_prior(value, path: str, folder: Path | None) -> str:
         raise _fail(path, "pose_prior", f"must be a file name, got {value!r:.40}")
     p = Path(value) if Path(value).is_absolute() or folder is None else folder / value
     if not p.is_file():
-        raise _fail(path, "pose_prior", f"no such file {str(p)!r}")
+        # A copy of a shipped skeleton file keeps naming a shipped prior: look for it among them by name.
+        shipped = resources.files("wtrack") / "data" / "priors" / Path(value).name
+        if shipped.is_file():
+            return str(shipped)
+        raise _fail(path, "pose_prior", f"no such file {str(p)!r} (nor a shipped prior of that name)")
     return str(p)
 
 
