@@ -79,3 +79,30 @@ def test_offline_refinement_beats_online_on_the_same_input():
         bones = [np.linalg.norm(s.joints_cam[1:] - s.joints_cam[tr.skeleton.joint_parent[1:]], axis=1)
                  for f in refined for s in f if s.id == tid]  # fmt: skip
         assert np.ptp(np.array(bones), axis=0).max() < 1e-4
+
+
+def test_refinement_in_small_chunks_is_the_same_and_a_late_log_lines_up():
+    """Solving a few person-frames per launch (bounded memory) gives the same refinement as one launch, and states
+    collected only from some frame on (log attached late) are matched to their own observations."""
+    from wtrack.offline import OfflineSettings
+
+    scene = make_scene([PersonSpec(1.7, (-1.5, 5.0), (1.5, 5.3), motion="walk"),
+                        PersonSpec(1.8, (1.0, 6.0), (-1.0, 6.0), motion="walk", phase=1.0)], 24, layout="body25",
+                       noise_px=2.0, seed=9)  # fmt: skip
+    tr, states = _track(scene, TrackerConfig())
+    whole = refine(tr, states, tr.observation_log, OfflineSettings(sweeps=2))
+    small = refine(tr, states, tr.observation_log, OfflineSettings(sweeps=2, chunk=7))
+    for a, b in zip(whole, small, strict=True):
+        for sa, sb in zip(a, b, strict=True):
+            np.testing.assert_allclose(sa.joints_cam, sb.joints_cam, atol=1e-5)
+    # A log attached after frame 8: refine the states from there on.
+    late = Tracker(scene.camera, TrackerConfig(), layout=scene.layout)
+    for det in scene.frames[:8]:
+        late.update(det)
+    late.observation_log = ObservationLog()
+    tail = [late.update(det) for det in scene.frames[8:]]
+    refined = refine(late, tail, late.observation_log, OfflineSettings(sweeps=2))
+    for f, frame in enumerate(refined):
+        for s in frame:
+            if s.detection >= 0:
+                assert np.nanmedian(s.residuals) < 10.0, (f, np.nanmedian(s.residuals))  # fitted to its own frame

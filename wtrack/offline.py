@@ -68,6 +68,8 @@ class OfflineSettings:
     """Gauss–Seidel sweeps (each solves every frame once)."""
     iterations: int = 6
     """Solver iterations per frame and sweep (warm-started from the previous sweep)."""
+    chunk: int = 8192
+    """Person-frames solved per launch (bounds the refinement's memory on long recordings)."""
     sigma_anneal: float = 4.0
     """Each solve starts with the fit term's σ this many times wider (narrowing to σ, as for a new track): the
     Welsch fit term is blind to keypoints many σ away, such as those of a track that lagged behind its person."""
@@ -94,6 +96,8 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
            settings: OfflineSettings | None = None, progress=None) -> list[list[PersonState]]:  # fmt: skip
     """Refine the per-frame ``states`` a tracker produced (with ``log`` attached) over the whole sequence.
 
+    ``states``: the results of the tracker's latest ``len(states)`` ``update()`` calls, in order.
+
     Returns states of the same frames and tracks: poses, joints and reprojections refined; tracks' lost frames
     between two matched frames refined by motion alone (still marked lost); everything else unchanged.
     ``progress(done, total)`` is called after each sweep.
@@ -107,9 +111,11 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
     for fi, frame_states in enumerate(states):
         for k, st in enumerate(frame_states):
             tracks.setdefault(st.id, []).append((fi, k))
-    rows = []  # (track id, [(frame index, position in states[frame])], observed mask)
+    # states[i] is the tracker's frame (tracker.frame − len(states) + i): the log is keyed by the tracker's count.
+    offset = int(tracker.frame) - len(states)
+    rows = []  # (track id, [(index into states, position in states[index])])
     for tid, seq in tracks.items():
-        seen = [i for i, (fi, k) in enumerate(seq) if (tid, fi) in log.obs]
+        seen = [i for i, (fi, k) in enumerate(seq) if (tid, fi + offset) in log.obs]
         if len(seen) < 3 or tid not in log.geometry:
             continue
         seq = seq[seen[0] : seen[-1] + 1]
@@ -130,29 +136,52 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
         sl = slice(first[i], first[i] + len(seq))
         theta[sl] = [states[fi][k].dof for fi, k in seq]
         for j, (fi, _) in enumerate(seq):
-            o = log.obs.get((tid, fi))
+            o = log.obs.get((tid, fi + offset))
             if o is not None:
                 obs[first[i] + j], w[first[i] + j], sigma[first[i] + j] = o
         observed = w[sl].sum(1) > 0
         # One set of segment lengths per person: the median of its online estimates over its matched frames.
         theta[sl, scale] = np.median(theta[sl][observed][:, scale], axis=0)
         bone[sl], kpoff[sl], kp_floor[sl], base[sl] = g.bone, g.kpoff, g.kp_floor, g.base
-    data = make_data(model, N, tracker.device)
+    # The solves run over at most ``chunk`` slots at a time: memory stays bounded however long the recording.
+    C = int(min(N, max(1, s.chunk)))
+    data = make_data(model, C, tracker.device)
     inp = data.inputs
-    inp.bone_offset.assign(bone.astype(np.float32))
-    inp.kp_offset.assign(kpoff.astype(np.float32))
-    inp.root_base.assign(base.astype(np.float32))
-    inp.kp_floor.assign(kp_floor.astype(np.float32))
-    inp.camera.assign(np.tile(cam.intrinsics.astype(np.float32), (N, 1)))
-    inp.floor.assign(np.tile(tracker._floor_plane(), (N, 1)).astype(np.float32))
-    inp.obs_px.assign(obs.astype(np.float32))
-    inp.obs_w.assign(w.astype(np.float32))
-    inp.sigma.assign(sigma.astype(np.float32))
-    inp.sigma_start.assign((sigma * s.sigma_anneal).astype(np.float32))
+    inp.camera.assign(np.tile(cam.intrinsics.astype(np.float32), (C, 1)))
+    inp.floor.assign(np.tile(tracker._floor_plane(), (C, 1)).astype(np.float32))
     params = replace(tracker.params, iterations=s.iterations)
-    scratch = make_scratch(model, N, tracker.device, choose_implementation(model, tracker.device, params))
+    scratch = make_scratch(model, C, tracker.device, choose_implementation(model, tracker.device, params))
+    per_slot = ((inp.bone_offset, bone), (inp.kp_offset, kpoff), (inp.root_base, base), (inp.kp_floor, kp_floor),
+                (inp.obs_px, obs), (inp.obs_w, w), (inp.sigma, sigma),
+                (inp.sigma_start, sigma * s.sigma_anneal))  # fmt: skip
+
+    def run(idx: np.ndarray, smooth: np.ndarray | None, target: np.ndarray | None) -> None:
+        """Solve (or, without a target, only evaluate FK and projection of) slots ``idx`` in chunks."""
+        for a in range(0, len(idx), C):
+            part = idx[a : a + C]
+            n = len(part)
+            pad = np.zeros(C - n, dtype=np.int64) + part[0]  # filler rows, inactive
+            rows_ = np.concatenate([part, pad])
+            for arr, host in per_slot:
+                arr.assign(np.asarray(host[rows_], dtype=np.float32))
+            active = np.zeros(C, dtype=np.int32)
+            active[:n] = 1
+            inp.active.assign(active)
+            data.dof.assign(theta[rows_].astype(np.float32))
+            if target is None:
+                forward_kinematics(model, data)
+                project_keypoints(model, data)
+                joints[part] = data.kin.joint_pos.numpy()[:n]
+                kp[part] = data.kp_px.numpy()[:n]
+                continue
+            inp.smooth_w.assign(smooth[rows_].astype(np.float32))
+            inp.dof_pred.assign(target[rows_].astype(np.float32))
+            solve(model, data, params, scratch)
+            theta[part] = data.dof.numpy()[:n]
+
     total = s.sweeps * 3
     done = 0
+    alpha = s.weight_translation / s.weight
     for _ in range(s.sweeps):
         for colour in range(3):
             active = (slot_t % 3) == colour
@@ -164,26 +193,16 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                 ci, mi = _acceleration_targets(theta[sl], t)
                 c[sl[t]], m[sl[t]] = ci, mi
             m[:, scale] = theta[:, scale]  # segment lengths stay the person's
-            inp.active.assign(active.astype(np.int32))
-            inp.smooth_w.assign((s.weight * c).astype(np.float32))
             # The root's lighter weight α·λ through its target: with m' = θ + α(m − θ) the term λc‖θ − m'‖² has, at
             # the sweeps' fixed point (θ unchanged), the stationarity of α·λc‖θ − m‖² (smooth_w is per person).
-            alpha = s.weight_translation / s.weight
             m[:, translation] = theta[:, translation] + alpha * (m[:, translation] - theta[:, translation])
-            inp.dof_pred.assign(m.astype(np.float32))
-            data.dof.assign(theta.astype(np.float32))
-            solve(model, data, params, scratch)
-            out = data.dof.numpy().astype(np.float64)
-            theta[active] = out[active]
+            run(np.flatnonzero(active), s.weight * c, m)
             done += 1
         if progress is not None:
             progress(done, total)
-    # The refined poses' joints and reprojections (one FK and projection of every slot).
-    data.dof.assign(theta.astype(np.float32))
-    inp.active.fill_(1)
-    forward_kinematics(model, data)
-    project_keypoints(model, data)
-    joints, kp = data.kin.joint_pos.numpy().astype(np.float64), data.kp_px.numpy().astype(np.float64)
+    # The refined poses' joints and reprojections.
+    joints, kp = np.zeros((N, skel.joint_count, 3)), np.zeros((N, K, 2))
+    run(np.arange(N), None, None)
     out_states = [list(fs) for fs in states]
     for i, (tid, seq) in enumerate(rows):
         size = log.geometry[tid].size
