@@ -34,6 +34,9 @@ from .types import Data, Kinematics, Model, ModelArrays, PersonInputs, SolvePara
 
 wp.set_module_options({"enable_backward": False})
 
+PRIOR_ELSEWHERE = wp.constant(-2)
+"""``prior_k`` value telling :func:`person_residuals` that the caller adds the learned prior's cost itself."""
+
 
 @wp.func
 def limit_violation(theta: float, lo: float, hi: float) -> float:
@@ -175,7 +178,8 @@ def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in
                      prior_k: int, r2_out: wp.array2d(dtype=float)) -> wp.vec2:  # fmt: skip
     """Squared reprojection errors [px²] into r2_out[p]; returns (the σ-independent part of the cost
     w_L·E_L + w_A·E_A + w_P·E_P + w_F·E_F + w_C·E_C, the learned prior's component k or -1). ``prior_k``: the
-    component to use, -1 for the best (see :func:`prior_component`)."""
+    component to use, -1 for the best (see :func:`prior_component`), PRIOR_ELSEWHERE to leave the learned prior
+    out (the tiled solver evaluates it in parallel)."""
     lowest = lowest_contact(p, model, inputs_in, kin_in)
     prior = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
     for k in range(model.kp_joint.shape[0]):
@@ -186,6 +190,8 @@ def person_residuals(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_in
             prior += contact_weight(h, k == lowest, w_floor, w_contact) * h * h
     for d in range(dof_in.shape[1]):
         prior += person_dof_terms(p, d, model, inputs_in, dof_in, w_limit, w_pose)[0]
+    if prior_k == PRIOR_ELSEWHERE:
+        return wp.vec2(prior, -1.0)
     learned = prior_component(p, model, dof_in, prior_k)
     return wp.vec2(prior + learned[1], learned[0])
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .energy import fit_total, person_residuals, weight_total
+from .energy import PRIOR_ELSEWHERE, fit_total, person_residuals, weight_total
 from .fk import fk_person
 from .projection import keypoint_world, project_point
 from .types import DOF_SCALE, DOF_TRANSLATION, Kinematics, LMScratch, ModelArrays, PersonInputs
@@ -68,8 +68,12 @@ def applied_step(d: int, use_lm: int, best: float, step: float, model: ModelArra
 @wp.func
 def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float, w_limit: float, w_pose: float,
                 w_floor: float, w_contact: float, model: ModelArrays, inputs_in: PersonInputs,
-                dof_out: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch) -> int:  # fmt: skip
-    """Iteration ``it`` of person p: apply the last step, evaluate F, accept or reject, adapt λ. Returns accept."""
+                dof_out: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch,
+                prior_summed: int) -> int:  # fmt: skip
+    """Iteration ``it`` of person p: apply the last step, evaluate F, accept or reject, adapt λ. Returns accept.
+
+    ``prior_summed`` = 1: the learned prior's quadratics at this pose are in ``sc.prior_cost[p]`` (summed in
+    parallel by :func:`prior_sum`); they are used, and the sums cleared for the next iteration."""
     D = dof_out.shape[1]
     if it > 0:
         for d in range(D):
@@ -81,10 +85,24 @@ def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float,
     k_use = int(-1)  # noqa: UP018 (a dynamic Warp variable)
     if it > 0:
         k_use = sc.prior_k[p]
+    if prior_summed != 0:
+        k_use = PRIOR_ELSEWHERE
     res = person_residuals(p, model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor, w_contact, k_use,
                            sc.kp_r2)  # fmt: skip
     prior = res[0]
-    if it == 0:
+    K = model.prior_const.shape[0]
+    if prior_summed != 0 and K > 0:
+        if it == 0:
+            best_k = int(0)  # noqa: UP018 (a dynamic Warp variable)
+            for k in range(1, K):
+                if sc.prior_cost[p, k] + model.prior_const[k] < sc.prior_cost[p, best_k] + model.prior_const[best_k]:
+                    best_k = k
+            sc.prior_k[p] = best_k
+        kk = sc.prior_k[p]
+        prior += sc.prior_cost[p, kk] + model.prior_const[kk]
+        for k in range(K):
+            sc.prior_cost[p, k] = 0.0
+    elif it == 0:
         sc.prior_k[p] = int(res[1])
     # A step is judged at the σ it was computed for; the best pose's residuals are kept, so its cost at that σ is
     # exact even while σ anneals.
@@ -121,3 +139,31 @@ def lm_finish(p: int, model: ModelArrays, inputs_in: PersonInputs, dof_out: wp.a
     for k in range(model.kp_joint.shape[0]):
         kp_px_out[p, k] = project_point(keypoint_world(p, k, model, inputs_in, kin_out), inputs_in.camera[p])
     energy_out[p] = weight_total(p, inputs_in.obs_w) - f_best
+
+
+@wp.func
+def prior_sum(p: int, i: int, it: int, model: ModelArrays, dof_in: wp.array2d(dtype=float), sc: LMScratch):
+    """Thread (p, i) of the parallel learned-prior evaluation: row i of δᵀP_kδ at the pose iteration ``it`` will
+    evaluate (the step applied to the best pose, as :func:`lm_evaluate` does; the warm start at it = 0), added into
+    ``sc.prior_cost[p, k]`` — for every component at it = 0 (the frame's choice), else for the frame's component.
+
+    One thread summing all n² terms is the slowest part of a GPU frame; n threads of n terms each are not."""
+    n = model.prior_dof.shape[0]
+    a = model.prior_dof[i]
+    k0 = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    k1 = model.prior_const.shape[0]
+    if it > 0:
+        k0 = sc.prior_k[p]
+        k1 = k0 + 1
+    ta = dof_in[p, a]
+    if it > 0:
+        ta = applied_step(a, 1, sc.best[p, a], sc.step[p, a], model)
+    for k in range(k0, k1):
+        row = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+        for j in range(n):
+            b = model.prior_dof[j]
+            tb = dof_in[p, b]
+            if it > 0:
+                tb = applied_step(b, 1, sc.best[p, b], sc.step[p, b], model)
+            row += model.prior_prec[k, a, b] * (tb - model.prior_mean[k, b])
+        wp.atomic_add(sc.prior_cost, p, k, (ta - model.prior_mean[k, a]) * row)

@@ -21,7 +21,7 @@ import warp as wp
 from .energy import normal_equations, prior_component
 from .fk import fk_person, forward_kinematics
 from .lm import DAMPING_ABS, lm_evaluate, lm_finish
-from .solve_tiled import BLOCK, TILE, evaluate_kernel, normal_solve_kernel, weighted_rows_kernel
+from .solve_tiled import BLOCK, TILE, evaluate_kernel, normal_solve_kernel, prior_sum_kernel, weighted_rows_kernel
 from .types import Data, Kinematics, LMScratch, Model, ModelArrays, PersonInputs, SolveParams
 
 wp.set_module_options({"enable_backward": False})
@@ -63,6 +63,7 @@ def make_scratch(model: Model, capacity: int, device: wp.context.Devicelike, imp
     s = LMScratch()
     s.best, s.step, s.grad = z((P, D)), z((P, T)), z((P, T))
     s.prior_k = z(P, int)
+    s.prior_cost = z((Pt, max(int(model.arrays.prior_const.shape[0]), 1)))
     s.hess = z((P, T, T))
     s.chol = z((0 if tiled else P, T, T))
     s.rows = z((P, C), wp.vec2)
@@ -114,7 +115,7 @@ def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float
     D = dof_out.shape[1]
     for it in range(iterations + 1):
         accept = lm_evaluate(p, it, iterations, use_lm, lm_lambda, w_limit, w_pose, w_floor, w_contact, model,
-                             inputs_in, dof_out, kin_out, sc)  # fmt: skip
+                             inputs_in, dof_out, kin_out, sc, 0)  # fmt: skip
         if it == iterations:
             break
         if accept != 0:
@@ -170,7 +171,11 @@ def solve(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) 
         wp.launch(_solve_thread, dim=P, inputs=[use_lm, n, *lm_args, float(params.step), model.arrays, data.inputs],
                   outputs=outputs, device=dev)  # fmt: skip
         return
+    n_prior = int(model.arrays.prior_dof.shape[0]) if model.arrays.prior_const.shape[0] > 0 else 0
     for it in range(n + 1):
+        if n_prior:
+            wp.launch(prior_sum_kernel, dim=(P, n_prior), inputs=[it, model.arrays, data.inputs, data.dof],
+                      outputs=[scratch.arrays], device=dev)  # fmt: skip
         wp.launch(evaluate_kernel, dim=P, inputs=[it, n, *lm_args, model.arrays, data.inputs], outputs=outputs,
                   device=dev)  # fmt: skip
         if it == n:

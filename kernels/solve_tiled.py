@@ -27,7 +27,7 @@ from .energy import (
     prior_gradient_row,
 )
 from .jacobian import keypoint_rows
-from .lm import DAMPING_ABS, lm_evaluate, lm_finish
+from .lm import DAMPING_ABS, lm_evaluate, lm_finish, prior_sum
 from .projection import keypoint_world, project_jacobian_u, project_jacobian_v
 from .types import Kinematics, LMScratch, ModelArrays, PersonInputs
 
@@ -46,9 +46,19 @@ def evaluate_kernel(it: int, iterations: int, lm_lambda: float, w_limit: float, 
     if inputs_in.active[p] == 0:
         return
     lm_evaluate(p, it, iterations, 1, lm_lambda, w_limit, w_pose, w_floor, w_contact, model, inputs_in, dof_out,
-                kin_out, sc)  # fmt: skip
+                kin_out, sc, 1)  # fmt: skip
     if it == iterations:
         lm_finish(p, model, inputs_in, dof_out, kin_out, sc, kp_px_out, energy_out)
+
+
+@wp.kernel
+def prior_sum_kernel(it: int, model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float),
+                     sc: LMScratch):  # fmt: skip
+    # Threads (p, i): row i of the learned prior's quadratics at the pose about to be evaluated (see prior_sum).
+    p, i = wp.tid()
+    if inputs_in.active[p] == 0:
+        return
+    prior_sum(p, i, it, model, dof_in, sc)
 
 
 @wp.kernel

@@ -128,7 +128,8 @@ class Kinematics:
 class LMScratch:
     """Solver scratch, [P, ...] (T ≥ D is the padded system size: D per thread, the tile size with tiles).
 
-    best: best pose so far [P, D]. prior_k: the learned prior's component this frame [P] int. step: the last
+    best: best pose so far [P, D]. prior_k: the learned prior's component this frame [P] int. prior_cost: with
+    tiles, each component's quadratic at the pose being evaluated, summed in parallel [P, K_P]. step: the last
     solved step [P, T]. grad: g = ½∇F [P, T]. hess: H [P, T, T]
     (lower triangle per thread, full with tiles). chol: its Cholesky factor (per thread only, else [0, T, T]).
     rows: a keypoint's compact Jacobian rows [P, C] vec2. kp_r2 / best_r2: squared reprojection errors [px²] at the
@@ -140,6 +141,7 @@ class LMScratch:
 
     best: wp.array2d(dtype=float)
     prior_k: wp.array(dtype=int)
+    prior_cost: wp.array2d(dtype=float)
     step: wp.array2d(dtype=float)
     grad: wp.array2d(dtype=float)
     hess: wp.array3d(dtype=float)
