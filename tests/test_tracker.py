@@ -306,3 +306,20 @@ def test_batch_slots_are_reclaimed_from_dormant_tracks():
     scene = make_scene(persons, 50, layout="coco17", seed=2)
     (states,) = track_batch([scene.frames], scene.camera, TrackerConfig(max_age=2), layout="coco17", capacity=2)
     assert len({s.id for frame in states for s in frame}) == 5
+
+
+@pytest.mark.parametrize("motion", ["crouch", "sit"])
+def test_a_crouching_or_sitting_person_seen_from_the_front_is_not_mirrored(motion):
+    """Exact keypoints of a person crouching (or sitting) facing the camera: started only from the standing rest
+    pose the fit mirrors the thighs in depth (~190-250 mm error); the bent start hypothesis, solved in a spare slot
+    of the same launch, is kept because it explains the keypoints clearly better. The hypothesis slots are never
+    reported as tracks."""
+    scene = make_scene([PersonSpec(1.70, (0.3, 4.5), (0.3, 4.5), motion=motion, facing=-1.3)], 30, layout="body25",
+                       seed=3)  # fmt: skip
+    err = {}
+    for on in (True, False):
+        result, tr = _run(scene, TrackerConfig(pose_hypotheses=on), give_sizes=True)
+        rel, _, _ = _errors(scene, result)
+        err[on] = np.mean(rel[0][5:]) * 1e3
+        assert tr.ids_issued == 1 and all(len(f) == 1 for f in result)
+    assert err[True] < 60.0 and err[True] < 0.3 * err[False], err

@@ -37,6 +37,9 @@ class TrackerConfig:
     the pull toward the rest pose alone, or None for the one the skeleton file names (human: trained on CMU)."""
     w_prior: float = 0.01
     """Weight of the learned prior's energy (its negative log-likelihood ×2) against the fit term."""
+    pose_hypotheses: bool = True
+    """Solve each new track also from a deeply bent start in a spare slot of the same launch and keep the better
+    fit (a crouching or sitting person seen from the front is otherwise fitted with the thighs mirrored in depth)."""
     adapt_segments: bool = True
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table
@@ -151,6 +154,7 @@ class TrackerConfig:
             w_smooth=0.05,
             w_pose=0.0,
             pose_prior="none",
+            pose_hypotheses=False,
             adapt_segments=False,
             velocity_damping=1.0,
             alpha=0.5,

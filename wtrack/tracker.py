@@ -76,6 +76,7 @@ class Frame:
         det_of_slot: each solved slot's candidate, -1 elsewhere, [S].
         is_new: slots spawned this frame, [S] bool.
         revived: dormant slots re-identified this frame (restarted like new ones, keeping their id), [S] bool.
+        hypotheses: (new track's slot, spare slot solving it from another start), [n, 2].
         obs, w: the keypoints [px] and confidences each slot is fitted to, [S, K, 2] and [S, K].
         sigma: the fit term's σ of each slot [px], [S].
     """
@@ -89,6 +90,7 @@ class Frame:
     det_of_slot: np.ndarray | None = None
     is_new: np.ndarray | None = None
     revived: np.ndarray | None = None
+    hypotheses: np.ndarray | None = None
     obs: np.ndarray | None = None
     w: np.ndarray | None = None
     sigma: np.ndarray | None = None
@@ -102,6 +104,25 @@ class Frame:
     def needs_solve(self) -> bool:
         """Whether the solve launch must run before :meth:`Tracker.finish` (after :meth:`Tracker.plan`)."""
         return self.solve is not None and bool(self.solve.any())
+
+
+HYPOTHESIS_MARGIN = 0.05
+"""A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
+
+
+def hypothesis_poses(skeleton: Skeleton) -> list[np.ndarray]:
+    """Other starting poses for new tracks (root DOFs zero): a deep bend of hips and knees with the trunk forward,
+    for skeletons that have those joints (the human); none otherwise."""
+    names = {n: i for i, n in enumerate(skeleton.dof_names)}
+    need = ("l_hip.rx", "r_hip.rx", "l_knee.r", "r_knee.r", "spine.rx")
+    if not all(n in names for n in need):
+        return []
+    bent = np.zeros(skeleton.dof_count)
+    for side in ("l", "r"):
+        bent[names[f"{side}_hip.rx"]] = -1.5
+        bent[names[f"{side}_knee.r"]] = 1.6
+    bent[names["spine.rx"]] = 0.3
+    return [np.clip(bent, skeleton.dof_lower, skeleton.dof_upper)]
 
 
 class Tracker:
@@ -149,6 +170,7 @@ class Tracker:
             w_contact=c.w_contact,
         )
         self._contact = contact_keypoints(self.skeleton, layout)
+        self._hyp_poses = hypothesis_poses(self.skeleton)
         self._scale_dofs = self.skeleton.dof_kind == DofKind.SCALE
         self.transfer = Transfer()
         self._shared = shared_data is not None
@@ -264,6 +286,9 @@ class Tracker:
         revived = np.array(self._revive(cand, unmatched, dormant), dtype=np.int64).reshape(-1, 2)
         unmatched = [m for m in unmatched if m not in set(revived[:, 1].tolist())]
         new = np.array(self._spawn(cand, unmatched), dtype=np.int64).reshape(-1, 2)
+        hyp = self._hypotheses(new)
+        new = np.concatenate([new, hyp[:, [1, 2]]]) if len(hyp) else new
+        frame.hypotheses = hyp[:, :2]
         S = self.capacity
         if len(frame.pred) < S:  # the spawn grew the slots: the new ones are free or new (started below)
             frame.pred = np.concatenate([frame.pred, np.zeros((S - len(frame.pred), frame.pred.shape[1]))])
@@ -305,6 +330,18 @@ class Tracker:
         d = self.data
         dof, joints, kp, energy = (a.astype(np.float64) for a in self.transfer.get(d.dof, d.kin.joint_pos, d.kp_px,
                                                                                    d.energy))  # fmt: skip
+        if frame.hypotheses is not None and len(frame.hypotheses):
+            # A new track keeps whichever start explained its keypoints best; the hypothesis slots are free again.
+            wsum = frame.w.sum(1)
+            for s_, h in frame.hypotheses:
+                # Only a clearly better fit wins: where both explain the keypoints alike the depth is truly
+                # ambiguous, and the standing start is the likelier (measured on wtrack eval).
+                if energy[h] > energy[s_] + HYPOTHESIS_MARGIN * wsum[s_]:
+                    dof[s_], joints[s_], kp[s_], energy[s_] = dof[h], joints[h], kp[h], energy[h]
+            h = frame.hypotheses[:, 1]
+            solve = solve.copy()
+            solve[h] = False
+            frame.solve, frame.det_of_slot[h], frame.is_new[h] = solve, -1, False
         lost = (sl.id >= 0) & ~solve
         # Where a track was and how it moved when it lost its detections: re-identification extrapolates from it.
         newly_lost = lost & (sl.time_since_update == 0)
@@ -421,6 +458,34 @@ class Tracker:
         return np.append(n, -n @ self.camera.t)
 
     # ---- spawning and sizing ---------------------------------------------------------------------------------
+    def _hypotheses(self, new: np.ndarray) -> np.ndarray:
+        """Spare slots that solve a new track's keypoints from other starting poses in the same launch: rows (track
+        slot, hypothesis slot, candidate), [n, 3].
+
+        A monocular fit from the standing rest pose finds a crouching or sitting person seen from the front with
+        the thighs pointing away instead of toward the camera (the mirror ambiguity in depth), and stays there:
+        from a deeply bent start it finds them. ``finish`` keeps whichever explains the keypoints best (energy).
+        """
+        cfg, sl = self.config, self.slots
+        if not cfg.pose_hypotheses or not len(new) or not len(self._hyp_poses):
+            return np.zeros((0, 3), dtype=np.int64)
+        free = sl.free()
+        used = set(new[:, 0].tolist())
+        free = np.array([f for f in free if f not in used], dtype=np.int64)
+        need = len(new) * len(self._hyp_poses)
+        if len(free) < need and not self._shared:
+            self._grow(self.capacity + need - len(free))
+            free = np.array([f for f in sl.free() if f not in used], dtype=np.int64)
+        rows = []
+        for (s, c), h in zip(((s, c) for s, c in new for _ in self._hyp_poses), free, strict=False):
+            pose = self._hyp_poses[len(rows) % len(self._hyp_poses)]
+            for name in ("size", "base", "bone", "kpoff", "kp_floor"):
+                getattr(sl, name)[h] = getattr(sl, name)[s]
+            sl.hist1[h] = np.where(np.arange(len(pose)) < 3, sl.hist1[s], pose)
+            rows.append((s, h, c))
+        self._geometry_dirty = True
+        return np.array(rows, dtype=np.int64).reshape(-1, 3)
+
     def _spawn(self, cand: Candidates, unmatched: list[int]) -> list[tuple[int, int]]:
         """Create tracks for unmatched candidates with score ≥ α and a visible torso. Returns (slot, candidate)."""
         cfg = self.config

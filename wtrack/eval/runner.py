@@ -35,8 +35,9 @@ MOCAP = "data/mocap"
 CONFIGS = {
     "default": lambda: TrackerConfig(),
     "default, no smoothness": lambda: TrackerConfig(w_smooth=0.0),
-    # The defaults before the learned pose prior (a pull toward the rest pose alone): the gain's baseline.
-    "old defaults": lambda: TrackerConfig(pose_prior="none"),
+    # The defaults before the learned pose prior and the start hypotheses (a pull toward the rest pose alone): the
+    # gain's baseline.
+    "old defaults": lambda: TrackerConfig(pose_prior="none", pose_hypotheses=False),
     "paper": lambda: TrackerConfig.paper(),
     "paper, default skeleton": lambda: TrackerConfig.paper(adapt_size=False),
     "paper, no root localisation": lambda: TrackerConfig.paper(localize_root=False),
