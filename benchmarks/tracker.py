@@ -13,6 +13,17 @@ from wtrack.synth import crowd_scene
 from .common import device_name
 
 
+def timed_updates(tr: Tracker, frames, device: str) -> tuple[list[float], list]:
+    """(seconds per update(), each frame's states) over ``frames``, synchronised with the device."""
+    times, states = [], []
+    for det in frames:
+        t = time.perf_counter()
+        states.append(tr.update(det))
+        wp.synchronize_device(device)
+        times.append(time.perf_counter() - t)
+    return times, states
+
+
 def bench_tracker(
     device: str, persons: list[int], frames: int = 150, config: TrackerConfig | None = None
 ) -> list[dict]:
@@ -25,13 +36,8 @@ def bench_tracker(
     for n in persons:
         scene = crowd_scene(n, frames, seed=n)
         tr = Tracker(scene.camera, cfg, layout="body25", device=device)
-        times, tracked = [], []
-        for det in scene.frames:
-            t = time.perf_counter()
-            states = tr.update(det)
-            wp.synchronize_device(device)
-            times.append(time.perf_counter() - t)
-            tracked.append(sum(s.detection >= 0 for s in states))
+        times, all_states = timed_updates(tr, scene.frames, device)
+        tracked = [sum(s.detection >= 0 for s in states) for states in all_states]
         t_ms = np.array(times[10:]) * 1e3
         row = {
             "persons": n,
@@ -87,14 +93,9 @@ def bench_offline(device: str, persons: list[int], frames: int = 150) -> list[di
         for label, cfg in (("none", TrackerConfig(pose_prior="none")), ("prior", TrackerConfig())):
             tr = Tracker(scene.camera, cfg, layout="body25", device=device)
             tr.observation_log = ObservationLog() if label == "prior" else None
-            times, states = [], []
-            for det in scene.frames:
-                t = time.perf_counter()
-                states.append(tr.update(det))
-                wp.synchronize_device(device)
-                times.append(time.perf_counter() - t)
+            times, states = timed_updates(tr, scene.frames, device)
             med[label] = float(np.median(np.array(times[10:]) * 1e3))
-        refine(tr, states[:20], tr.observation_log)  # compile and warm up
+        refine(tr, states[-20:], tr.observation_log)  # compile and warm up (the latest 20 updates)
         t = time.perf_counter()
         refine(tr, states, tr.observation_log)
         wp.synchronize_device(device)

@@ -98,6 +98,18 @@ def _selection(args) -> tuple[set[int] | None, tuple[int | None, int | None] | N
     return ids, frames
 
 
+def _add_settings(p) -> None:
+    """--preset, --set and --help-config: the tracker settings of ``track`` and ``batch``."""
+    p.add_argument("--preset", choices=["default", "paper"], default="default", help="tracker settings")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="one tracker setting (repeatable), e.g. --set max_age=10 --set w_smooth=1; see --help-config",
+    )
+    p.add_argument("--help-config", action=_HelpConfig, help="list every tracker setting for --set, and exit")
+
+
 def _add_selection(p) -> None:
     p.add_argument(
         "--min-track-frames",
@@ -476,14 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--bvh", metavar="DIR", help="one BVH file per person into DIR")
     t.add_argument("--preview", metavar="out.mp4", help="preview video with the reprojected skeletons")
     t.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
-    t.add_argument("--preset", choices=["default", "paper"], default="default", help="tracker settings")
-    t.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="one tracker setting (repeatable), e.g. --set max_age=10 --set w_smooth=1; see --help-config",
-    )
-    t.add_argument("--help-config", action=_HelpConfig, help="list every tracker setting for --set, and exit")
+    _add_settings(t)
     t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     t.add_argument("--layout", metavar="NAME", help="keypoint layout of the input (read from the input)")
     t.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
@@ -531,14 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--fps", type=float, help="frame rate of the inputs (the input's, or 30)")
     b.add_argument("--height", type=float, metavar="M", help="stature of every person [m]")
     b.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
-    b.add_argument("--preset", choices=["default", "paper"], default="default", help="tracker settings")
-    b.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="one tracker setting (repeatable), e.g. --set max_age=10 --set w_smooth=1; see --help-config",
-    )
-    b.add_argument("--help-config", action=_HelpConfig, help="list every tracker setting for --set, and exit")
+    _add_settings(b)
     b.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     b.add_argument(
         "--formats",
