@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 
@@ -22,6 +23,7 @@ import numpy as np
 
 from .files import load_json
 from .kernels.types import DofKind
+from .prior import PRIOR_DIR
 
 DOF_TYPES = {"free": 6, "ball": 3, "hinge": 1, "fixed": 0}
 """Degrees of freedom per joint type: free = 3 translations + 3 rotations, ball = 3 rotations, hinge = 1."""
@@ -194,14 +196,12 @@ class Skeleton:
     def stature(self, size: float | np.ndarray, dof: np.ndarray) -> np.ndarray:
         """The personalised skeleton's vertical extent at rest [m] (a human's stature): ``size`` [m] with the segment
         scales of ``dof`` [..., D] applied. Linear in the scales while they are small, so cheap per frame."""
-        grad = self._stature_gradient()
+        grad = self._stature_gradient
         return np.asarray(size) * (1.0 + np.asarray(dof)[..., self.dof_kind == DofKind.SCALE] @ grad)
 
+    @cached_property
     def _stature_gradient(self) -> np.ndarray:
-        """d(extent)/d(scale) / extent for each scale DOF, by differences of the rest pose (cached)."""
-        cached = getattr(self, "_stature_grad", None)
-        if cached is not None:
-            return cached
+        """d(extent)/d(scale) / extent for each scale DOF, by differences of the rest pose (computed once)."""
         scales = np.flatnonzero(self.dof_kind == DofKind.SCALE)
         base = np.array([0.0, 0.0, 0.0, 1.0])
         sites = np.arange(self.site_count)
@@ -218,7 +218,6 @@ class Skeleton:
             dof = zero.copy()
             dof[d] = 0.01
             grad[i] = (extent(dof) - e0) / 0.01 / max(e0, 1e-12)
-        self._stature_grad = grad
         return grad
 
     def rest_extent(self) -> float:
@@ -294,7 +293,7 @@ def _pose_prior(value, path: str, folder: Path | None) -> str:
     p = Path(value) if Path(value).is_absolute() or folder is None else folder / value
     if not p.is_file():
         # A copy of a shipped skeleton file keeps naming a shipped prior: look for it among them by name.
-        shipped = resources.files("wtrack") / "data" / "priors" / Path(value).name
+        shipped = PRIOR_DIR / Path(value).name
         if shipped.is_file():
             return str(shipped)
         raise _fail(path, "pose_prior", f"no such file {str(p)!r} (nor a shipped prior of that name)")

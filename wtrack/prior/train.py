@@ -210,8 +210,9 @@ def _clip_job(path: Path):
         return None, {"skipped": str(e).split(": ", 1)[-1][:100]}
 
 
-def _retarget_all(archive: Path, skeleton: Skeleton, jobs: int) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Prior-DOF angles of the training and the held-out clips, and a per-clip report."""
+def _retarget_all(archive: Path, jobs: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Prior-DOF angles of the training and the held-out clips, and a per-clip report (each worker loads the
+    human skeleton itself)."""
     train, held, report = [], [], {}
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(archive) as tar:
@@ -251,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         with np.load(cache, allow_pickle=False) as z:
             xt, xh, report = z["train"], z["held"], json.loads(str(z["report"]))
     else:
-        xt, xh, report = _retarget_all(archive, skeleton, args.jobs)
+        xt, xh, report = _retarget_all(archive, args.jobs)
         if cache is not None:
             np.savez_compressed(cache, train=xt, held=xh, report=np.array(json.dumps(report)))
     rng = np.random.default_rng(args.seed)
