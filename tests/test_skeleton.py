@@ -163,3 +163,16 @@ def test_stature_follows_the_segment_scales():
         y = skel.site_positions(jp, jr, 1.8, sites)[:, 1]
         assert skel.stature(1.8, dof) == pytest.approx(y.max() - y.min(), rel=2e-3)
     assert skel.stature(1.8, np.zeros(skel.dof_count)) == pytest.approx(1.8 * skel.rest_extent())
+
+
+def test_joint_rotations_equal_forward_kinematics():
+    """The batched rotations-only FK (per-frame streaming) is the reference FK's rotations, for the human and a
+    non-human skeleton, batched and single."""
+    for skel in (load_skeleton(), load_skeleton("examples/robot_arm.json")):
+        rng = np.random.default_rng(4)
+        dof = rng.uniform(np.maximum(skel.dof_lower, -1.0), np.minimum(skel.dof_upper, 1.0), (5, skel.dof_count))
+        q = rng.normal(size=(5, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        _, rot = skel.forward_kinematics(dof, 1.7, q)
+        np.testing.assert_allclose(skel.joint_rotations(dof, q), rot, atol=1e-12)
+        np.testing.assert_allclose(skel.joint_rotations(dof[2], q[2]), rot[2], atol=1e-12)

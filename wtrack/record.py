@@ -129,14 +129,8 @@ class Recording:
         return (min(self.frame_indices), max(self.frame_indices)) if self.frame_indices else (0, 0)
 
     def stage_transform(self) -> tuple[np.ndarray, np.ndarray]:
-        """(A, b) mapping camera-frame points to the export world: x_w = A·x_c + b, world Z up.
-
-        With extrinsics the world is the calibrated one. Without, the camera is taken as level at the origin,
-        looking along +y: x_w = x_c, y_w = z_c, z_w = −y_c (the tracker's own up assumption).
-        """
-        if self.camera.has_extrinsics:
-            return self.camera.R.T.copy(), -self.camera.R.T @ self.camera.t
-        return np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), np.zeros(3)
+        """(A, b) mapping camera-frame points to the export world (:func:`stage_transform`)."""
+        return stage_transform(self.camera)
 
     def skeleton_pose(self, track: Track) -> tuple[np.ndarray, np.ndarray]:
         """Camera-frame joint positions [F, J, 3] and rotations [F, J, 3, 3] of a track on one skeleton.
@@ -170,3 +164,14 @@ class Recording:
         A, b = self.stage_transform()
         pos, rot = self.skeleton_pose(track)
         return np.einsum("ab,fjbc->fjac", A, rot), pos @ A.T + b
+
+
+def stage_transform(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) mapping camera-frame points to the export world: x_w = A·x_c + b [m], world Z up.
+
+    With extrinsics the world is the calibrated one. Without, the camera is taken as level at the origin,
+    looking along +y: x_w = x_c, y_w = z_c, z_w = −y_c (the tracker's own up assumption).
+    """
+    if camera.has_extrinsics:
+        return camera.R.T.copy(), -camera.R.T @ camera.t
+    return np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), np.zeros(3)

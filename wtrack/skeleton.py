@@ -169,6 +169,11 @@ class Skeleton:
         J = self.joint_count
         pos = np.zeros(batch + (J, 3))
         rot = np.zeros(batch + (J, 3, 3))
+        # Every DOF's rotation at once (Rodrigues on all axes; translations and scales get unused matrices): the
+        # per-joint loop below then only multiplies, which keeps FK cheap enough to run per frame (VMC streaming).
+        k, kk = self._dof_cross
+        ang = dof[..., :, None, None]
+        dof_rot = np.eye(3) + np.sin(ang) * k + (1.0 - np.cos(ang)) * kk
         for j in range(J):
             par = self.joint_parent[j]
             start, count = int(self.joint_dof_start[j]), int(self.joint_dof_count[j])
@@ -181,10 +186,60 @@ class Skeleton:
                 scale = size if self.joint_scale_dof[j] < 0 else size * (1.0 + dof[..., self.joint_scale_dof[j]])
                 x = pos[..., par, :] + np.einsum("...ab,b->...a", r, self.bone_fraction[j]) * scale[..., None]
             for d in range(start, start + count):
-                r = r @ axis_angle_to_matrix(self.dof_axis[d], dof[..., d])
+                r = r @ dof_rot[..., d, :, :]
             pos[..., j, :] = x
             rot[..., j, :, :] = r
         return pos, rot
+
+    def joint_rotations(self, dof: np.ndarray, root_base: np.ndarray) -> np.ndarray:
+        """Joint rotation matrices [..., J, 3, 3] (camera frame) alone: :meth:`forward_kinematics`'s rotations in a
+        few batched products (all joints' local rotations at once, then one product per tree level), for per-frame
+        use (VMC streaming). ``dof`` [..., D], ``root_base`` [..., 4] or [4]."""
+        dof = np.asarray(dof, dtype=np.float64)
+        batch = dof.shape[:-1]
+        k, kk = self._dof_cross
+        ang = dof[..., :, None, None]
+        dof_rot = np.eye(3) + np.sin(ang) * k + (1.0 - np.cos(ang)) * kk
+        dof_rot = np.concatenate([dof_rot, np.broadcast_to(np.eye(3), batch + (1, 3, 3))], axis=-3)  # [D] = I
+        slots, levels = self._rotation_plan
+        local = dof_rot[..., slots[:, 0], :, :]
+        for c in range(1, slots.shape[1]):
+            local = local @ dof_rot[..., slots[:, c], :, :]
+        base = quat_to_matrix(np.broadcast_to(np.asarray(root_base, dtype=np.float64), batch + (4,)))
+        rot = np.empty(batch + (self.joint_count, 3, 3))
+        rot[..., 0, :, :] = base @ local[..., 0, :, :]
+        for idx, par in levels:
+            rot[..., idx, :, :] = rot[..., par, :, :] @ local[..., idx, :, :]
+        return rot
+
+    @cached_property
+    def _rotation_plan(self) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """For :meth:`joint_rotations`: each joint's rotation DOFs in order, [J, max], padded with D (the identity),
+        and the non-root joints grouped by depth as (joints, parents) arrays, shallowest first."""
+        rows = []
+        for j in range(self.joint_count):
+            start, count = int(self.joint_dof_start[j]), int(self.joint_dof_count[j])
+            if self.joint_parent[j] < 0:
+                start, count = start + 3, count - 3  # the root's translations
+            rows.append(list(range(start, start + count)))
+        width = max(1, max(len(r) for r in rows))
+        slots = np.array([r + [self.dof_count] * (width - len(r)) for r in rows], dtype=np.int64)
+        depth = np.zeros(self.joint_count, dtype=np.int64)
+        for j in range(1, self.joint_count):
+            depth[j] = depth[self.joint_parent[j]] + 1
+        levels = []
+        for d in range(1, int(depth.max()) + 1):
+            idx = np.nonzero(depth == d)[0]
+            levels.append((idx, self.joint_parent[idx].astype(np.int64)))
+        return slots, levels
+
+    @cached_property
+    def _dof_cross(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each DOF axis's cross-product matrix K and K², shape [D, 3, 3] each (Rodrigues' terms)."""
+        a = self.dof_axis
+        z = np.zeros(len(a))
+        k = np.stack([z, -a[:, 2], a[:, 1], a[:, 2], z, -a[:, 0], -a[:, 1], a[:, 0], z], axis=-1).reshape(-1, 3, 3)
+        return k, k @ k
 
     def site_positions(self, joint_pos: np.ndarray, joint_rot: np.ndarray, size, sites: np.ndarray) -> np.ndarray:
         """Positions [..., S, 3] of the given site indices from FK results."""
