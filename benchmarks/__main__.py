@@ -7,6 +7,7 @@
     python -m benchmarks solve-kernels [--device cuda] [--slots 32,65536]
     python -m benchmarks speed [--device cuda] [--slots 1024,65536]    (also: python -m benchmarks)
     python -m benchmarks soak [--frames 30000] [--persons 8]
+    python -m benchmarks streaming [--persons 1,8]     (VMC and WebSocket cost per person, latency)
 
 Every figure printed names the device it ran on; the NumPy/PyTorch baseline runs in the same process.
 """
@@ -58,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
     e = sub.add_parser("export", help="seconds to export USD/BVH/JSON")
     e.add_argument("--persons", default="8")
     e.add_argument("--frames", type=int, default=3000)
+    st = sub.add_parser("streaming", help="live output's cost per frame and person (VMC, WebSocket), and latency")
+    st.add_argument("--persons", default="1,8")
+    st.add_argument("--frames", type=int, default=90)
     args = parser.parse_args(argv)
     if args.what is None:
         args = parser.parse_args(["speed"] + (argv or []))
@@ -77,6 +81,10 @@ def main(argv: list[str] | None = None) -> int:
         from .soak import bench_soak
 
         bench_soak(args.frames, persons[0], args.device)
+    elif args.what == "streaming":
+        from .streaming import bench_streaming  # needs the live extra
+
+        bench_streaming(persons, args.frames)
     elif args.what == "export":
         from .export import bench_export  # needs usd-core, which a bare GPU machine may lack
 

@@ -6,6 +6,8 @@ Bad input gets a one-line error on stderr and exit code 2; nothing half-written 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -256,7 +258,8 @@ def cmd_track(args) -> int:
         min_track_frames=args.min_track_frames,
     )
     outputs.ids, outputs.frames = _selection(args)
-    if not any((outputs.json, outputs.usd, outputs.bvh, outputs.preview)):
+    streaming = args.serve is not None or args.vmc is not None
+    if not any((outputs.json, outputs.usd, outputs.bvh, outputs.preview)) and not streaming:
         outputs.json = Path("wtrack_result.json")
         _warn(f"no output given: writing {outputs.json} (see --out, --usd, --bvh, --preview)")
     outputs.check()
@@ -320,13 +323,18 @@ def cmd_track(args) -> int:
     tracker = Tracker(camera, cfg, skeleton=args.skeleton, layout=layout, device=device)
     if images is None and outputs.preview is not None:
         outputs.preview_size = size
+    streams = _streams(args, tracker, fps)
     try:
         summary, _ = run(tracker, frames, fps, outputs, total=total, progress=not args.quiet,
-                         offline=OfflineSettings() if args.offline else None)  # fmt: skip
+                         offline=OfflineSettings() if args.offline else None, streams=streams)  # fmt: skip
     finally:
         if source is not None:
             source.close()
+        for stream in streams:
+            stream.close()
     for line in summary.lines():
+        print(line)
+    for line in _stream_lines(streams):
         print(line)
     if tracker.floor is not None:
         print(f"floor estimated online: {tracker.floor.summary()}")
@@ -344,6 +352,103 @@ def cmd_track(args) -> int:
         webcam = args.input is not None and str(args.input).isdigit()
         return 0 if webcam and signum == signal.SIGINT else 128 + int(signum)
     return 0
+
+
+def _streams(args, tracker, fps: float) -> list:
+    """The live outputs asked for (--serve, --vmc), started; ValueError in one line when one cannot start."""
+    from . import live
+
+    streams = []
+    try:
+        if args.serve is not None:
+            server = live.live_server(tracker.skeleton, tracker.camera, fps, args.serve,
+                                      title=str(args.input or args.keypoints))  # fmt: skip
+            streams.append(server)
+            print(f"live viewer at {server.url} (open it in a browser)", file=sys.stderr)
+        if args.vmc is not None:
+            sender = live.vmc_sender(tracker.skeleton, fps, args.vmc, people=args.vmc_people)
+            streams.append(sender)
+            last = sender.port + sender.people - 1
+            ports = str(sender.port) if sender.people == 1 else f"{sender.port}-{last}"
+            print(f"VMC to {sender.host}:{ports} (one avatar per port)", file=sys.stderr)
+    except BaseException:
+        for stream in streams:
+            stream.close()
+        raise
+    return streams
+
+
+def _stream_lines(streams: list) -> list[str]:
+    out = []
+    for s in streams:
+        kind = "VMC" if hasattr(s, "slots") else "live viewer"
+        unit = "person-frames" if kind == "VMC" else "messages"
+        lat = f", latency {statistics.median(s.latency_ms):.1f} ms median" if len(s.latency_ms) else ""
+        out.append(f"{kind}: {s.sent} {unit} sent, {s.dropped} dropped{lat}")
+    return out
+
+
+def cmd_view(args) -> int:
+    """Show a result JSON in the 3D web viewer: serve it on 127.0.0.1, or write one self-contained HTML file."""
+    from .viewer import ViewerServer, browser_video, load_scene, page_html
+
+    scene = load_scene(args.result)
+    video = Path(args.video) if args.video else None
+    if video is not None and not video.is_file():
+        raise UsageError(f"--video {video}: no such file")
+    if args.html:
+        from .export.common import atomic_path, check_writable
+
+        out = check_writable(Path(args.html))
+        if video is not None:  # beside the page, as browsers play it (a copy only when they cannot play it)
+            playable = browser_video(video, out.with_name(out.stem + "_video.webm"), progress=_converting(video))
+            url = playable.resolve().as_uri() if playable == video else playable.name  # the copy is beside the page
+        html = page_html(scene, video=url if video is not None else None)
+        with atomic_path(out) as tmp:
+            tmp.write_text(html)
+        print(f"wrote {out} ({len(scene['tracks'])} tracks, {len(scene['frames'])} frames; open it in a browser)")
+        return 0
+    playable = browser_video(video, progress=_converting(video)) if video is not None else None
+    try:
+        server = ViewerServer(page_html(scene, video="/video" if video else None), video=playable, host=args.host,
+                              port=args.port)  # fmt: skip
+    except BaseException:
+        if playable is not None and playable != video:
+            playable.unlink(missing_ok=True)
+        raise
+    print(f"viewer at {server.url} ({len(scene['tracks'])} tracks, {len(scene['frames'])} frames); Ctrl-C stops")
+    sys.stdout.flush()
+    if not args.no_browser:
+        import webbrowser
+
+        with contextlib.suppress(Exception):
+            webbrowser.open(server.url)
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM stops it as Ctrl-C does
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        server.close()
+        if playable is not None and playable != video:
+            playable.unlink(missing_ok=True)  # the converted temporary copy
+    return 0
+
+
+def _converting(video: Path):
+    """A progress callback that says, once, that the video is being converted for the browser."""
+    said = []
+
+    def progress(n: int) -> None:
+        if not said:
+            said.append(1)
+            print(f"wtrack: converting {video} to WebM for the browser...", file=sys.stderr)
+
+    return progress
 
 
 def cmd_demo(args) -> int:
@@ -514,8 +619,34 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="CAM.json",
         help="write the camera used, with what was estimated, as a camera.json for later runs",
     )
+    t.add_argument(
+        "--serve",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="[HOST:]PORT",
+        help="serve the live 3D viewer while tracking (default 127.0.0.1:8765; needs wtrack[live])",
+    )
+    t.add_argument(
+        "--vmc",
+        nargs="?",
+        const="127.0.0.1:39539",
+        metavar="HOST:PORT",
+        help="stream each person to a VMC receiver over OSC/UDP (VSeeFace, EVMC4U, Warudo; default "
+        "127.0.0.1:39539; person slot k on PORT+k; needs wtrack[live])",
+    )
+    t.add_argument("--vmc-people", type=int, default=4, metavar="N",
+                   help="with --vmc: at most N avatars, on ports PORT to PORT+N-1 (default 4)")  # fmt: skip
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_track)
+
+    v = sub.add_parser("view", help="show a result JSON in the 3D web viewer (a local page, or one HTML file)")
+    v.add_argument("result", help="a wtrack.tracks/1 result JSON (wtrack track --out)")
+    v.add_argument("--video", metavar="VIDEO", help="the source video, shown in a corner in step with the timeline")
+    v.add_argument("--html", metavar="out.html", help="write one self-contained HTML file instead of serving")
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")
+    v.add_argument("--port", type=int, default=8000, help="port to serve on (default 8000; 0 picks a free one)")
+    v.add_argument("--no-browser", action="store_true", help="do not open a browser, only print the address")
+    v.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="track a generated multi-person scene (no data or model needed)")
     d.add_argument(

@@ -216,6 +216,7 @@ def run(
     progress: bool = True,
     on_frame=None,
     offline: OfflineSettings | None = None,
+    streams: list | None = None,
 ) -> tuple[Summary, Recording]:
     """Track every frame and write the outputs.
 
@@ -224,6 +225,9 @@ def run(
         on_frame: optional callback(detections, states) per frame (the demo scores itself with it).
         offline: refine every track over the whole sequence before exporting (:mod:`wtrack.offline`); the
             preview, written while tracking, shows the online fit.
+        streams: live outputs (:mod:`wtrack.live`), each with ``send(frame_index, states, camera, t_read)`` and
+            ``close()``; fed every frame (the selected ids only) and closed at the end. ``t_read`` is when the frame
+            was read, before detection.
     Returns:
         the summary and the recording. Ctrl-C or SIGTERM stops reading; what was tracked so far is still written,
         completely (signals during the writing wait for it); ``summary.signal`` tells which stopped the run.
@@ -248,19 +252,24 @@ def run(
         try:
             with StopSignals() as stop:
                 for n, (det, image, d_ms) in enumerate(_frames(frames)):
+                    t_read = time.time() - (d_ms or 0.0) / 1e3
                     t = time.perf_counter()
                     states = tracker.update(det)
                     fit_ms.append((time.perf_counter() - t) * 1e3)
                     if d_ms is not None:
                         det_ms.append(d_ms)
+                    index = det.index if det.index is not None else n
                     with stop.recording():
-                        rec.add(det.index if det.index is not None else n, states)
+                        rec.add(index, states)
                         if offline is not None:
-                            kept.append((det.index if det.index is not None else n, states))
+                            kept.append((index, states))
                         summary.frames = n + 1
-                    if preview is not None and outputs.selects(det.index if det.index is not None else n):
-                        shown_states = states if outputs.ids is None else [s for s in states if s.id in outputs.ids]
-                        preview.write(image, shown_states)
+                    if (preview is not None or streams) and outputs.selects(index):
+                        visible = states if outputs.ids is None else [s for s in states if s.id in outputs.ids]
+                        if preview is not None:
+                            preview.write(image, visible)
+                        for stream in streams or ():
+                            stream.send(index, visible, tracker.camera, t_read)
                     if on_frame is not None:
                         on_frame(det, states)
                     ids.update(s.id for s in states)
@@ -271,6 +280,8 @@ def run(
             summary.signal = e.signum if isinstance(e, Stop) else signal.SIGINT
         finally:
             bar.close()
+            for stream in streams or ():
+                stream.close()
         with deferred_signals() as late:
             summary.ids = sorted(ids)
             rec.camera = tracker.camera  # the final self-calibration, if any, for every frame (a still camera)
