@@ -94,3 +94,35 @@ def test_two_signals_in_a_row_still_leave_complete_outputs(tmp_path, when):
         text = (out / "bvh" / name).read_text()
         assert text.startswith("HIERARCHY") and int(text.split("Frames: ")[1].split()[0]) > 0
     assert not [p for p in out.rglob("*") if p.name.startswith(".") or p.suffix == ".tmp"]
+
+
+def test_ctrl_c_while_streaming_shuts_down_cleanly(tmp_path):
+    """SIGINT while streaming to the live viewer (a page connected) and to VMC: the run stops, the outputs close,
+    the summary says what was sent, no traceback, exit code 130."""
+    pytest.importorskip("websockets")
+    pytest.importorskip("pythonosc")
+    from websockets.sync.client import connect
+
+    people = [PersonSpec(1.7, (-2.0, 5.0), (2.0, 5.5)), PersonSpec(1.8, (2.0, 6.0), (-2.0, 6.0), phase=1.0)]
+    write_npz(tmp_path / "kp.npz", make_scene(people, 1500, layout="body25", noise_px=1.0).frames, fps=30.0)
+    cmd = [sys.executable, "-m", "wtrack.cli", "track", "--keypoints", str(tmp_path / "kp.npz"), "--size", "1280x720",
+           "--out", str(tmp_path / "r.json"), "--serve", "127.0.0.1:0", "--vmc", "127.0.0.1:39540"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    url = None
+    for line in proc.stderr:
+        if line.startswith("live viewer at "):
+            url = line.split()[3]
+        if "tracking [" in line and "/1500 frames" in line:
+            break
+    assert url is not None
+    received = 0
+    with connect(url.replace("http://", "ws://") + "stream", close_timeout=1) as ws:
+        ws.recv(timeout=10)
+        for _ in range(5):
+            ws.recv(timeout=10)
+            received += 1
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "live viewer:" in out and "VMC:" in out, (out, err)
+    assert received == 5 and 0 < len(json.loads((tmp_path / "r.json").read_text())["frames"]) < 1500
