@@ -12,7 +12,6 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -31,7 +30,7 @@ def _people(n: int) -> list[PersonSpec]:
                        motion="walk", phase=0.4 * i) for i in range(n)]  # fmt: skip
 
 
-def bench_streaming(persons: list[int], frames: int = 90, repeat: int = 3) -> list[dict]:
+def bench_streaming(persons: list[int], frames: int = 90, repeat: int = 5) -> list[dict]:
     """Per persons count: ms per frame without output, with VMC, with the WebSocket, with both; latencies."""
     print(f"live output on {device_name('cpu')}, tracking on the CPU, {frames} frames per scene, best of {repeat}")
     print("persons | ms/frame: none / VMC / WebSocket / both | added per person: VMC / WS / both | "
@@ -59,14 +58,20 @@ def _track(scene, outputs: str, n: int, stats: dict) -> float:
     tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
     streams, closers = [], []
     if "v" in outputs:
-        # Receivers that only count datagrams (a blocking recv releases the interpreter lock): a parsing receiver
-        # in this process would bill its own work to the sender.
-        receivers = _receivers(n)
-        for r in receivers:
-            threading.Thread(target=_drain, args=(r, stats), daemon=True).start()
-        vmc = live.vmc_sender(tracker.skeleton, 30.0, f"127.0.0.1:{receivers[0].getsockname()[1]}", people=n)
+        # Receivers in another process that only count datagrams: a receiver thread here would compete with the
+        # sender for the interpreter lock, and a parsing one would bill its own work to it.
+        base = _free_udp_base(n)
+        counter = subprocess.Popen([sys.executable, "-c", UDP_COUNTER, str(base), str(n)], stdin=subprocess.PIPE,
+                                   stdout=subprocess.PIPE, text=True)  # fmt: skip
+        assert counter.stdout.readline().strip() == "ready"
+        vmc = live.vmc_sender(tracker.skeleton, 30.0, f"127.0.0.1:{base}", people=n)
         streams.append(_Timed(vmc, stats.setdefault("vmc_send_ms", [])))
-        closers += [r.close for r in receivers]
+
+        def count() -> None:
+            out, _ = counter.communicate("", timeout=30)
+            stats["vmc_received"] = int(out.split()[-1])
+
+        closers.append(count)
         stats["vmc"] = vmc
     if "w" in outputs:
         server = live.live_server(tracker.skeleton, tracker.camera, 30.0, "127.0.0.1:0")
@@ -91,13 +96,36 @@ def _track(scene, outputs: str, n: int, stats: dict) -> float:
     return ms
 
 
-def _drain(sock: socket.socket, stats: dict) -> None:
-    try:
-        while True:
-            sock.recv(65536)
-            stats["vmc_received"] = stats.get("vmc_received", 0) + 1
-    except OSError:  # closed
-        pass
+UDP_COUNTER = """
+import socket, sys, threading, time
+base, n = int(sys.argv[1]), int(sys.argv[2])
+socks = []
+for k in range(n):
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    s.bind(("127.0.0.1", base + k))
+    s.settimeout(0.2)
+    socks.append(s)
+count = [0]
+done = threading.Event()
+def drain(s):
+    while not done.is_set():
+        try:
+            s.recv(65536)
+            count[0] += 1
+        except socket.timeout:
+            pass
+threads = [threading.Thread(target=drain, args=(s,)) for s in socks]
+for t in threads:
+    t.start()
+print("ready", flush=True)
+sys.stdin.read()
+time.sleep(0.3)
+done.set()
+for t in threads:
+    t.join()
+print(count[0])
+"""
 
 
 WS_CLIENT = """
@@ -146,8 +174,8 @@ def _one(n: int, frames: int, repeat: int) -> dict:
     return row
 
 
-def _receivers(n: int) -> list[socket.socket]:
-    """``n`` UDP sockets bound to consecutive free ports (slot k of the sender goes to port + k)."""
+def _free_udp_base(n: int) -> int:
+    """A port with ``n`` consecutive free UDP ports from it (slot k of the sender goes to port + k)."""
     rng = np.random.default_rng()
     for _ in range(200):
         base, made = int(rng.integers(20000, 60000)), []
@@ -156,8 +184,10 @@ def _receivers(n: int) -> list[socket.socket]:
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 made.append(sock)
                 sock.bind(("127.0.0.1", base + k))
-            return made
+            return base
         except OSError:
+            continue
+        finally:
             for m in made:
                 m.close()
     raise RuntimeError("no run of free UDP ports")
