@@ -1,4 +1,4 @@
-"""Seconds to write USD (.usdc and .usda), BVH and JSON for many long tracks."""
+"""Seconds to write USD (.usdc and .usda), glTF (GLB), BVH and JSON for many long tracks."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from wtrack import load_skeleton
-from wtrack.export import to_bvh, to_json, to_usd
+from wtrack.export import to_bvh, to_gltf, to_json, to_usd
 from wtrack.record import Recording, Track
 from wtrack.synth import default_camera
 
@@ -37,6 +37,7 @@ def bench_export(persons: int, frames: int, out_dir: str | None = None) -> dict:
         for name, fn in (
             ("usdc", lambda: to_usd(rec, d / "bench.usdc")),
             ("usda", lambda: to_usd(rec, d / "bench.usda")),
+            ("glb", lambda: to_gltf(rec, d / "bench.glb")),
             ("bvh", lambda: to_bvh(rec, d / "bvh")),
             ("json", lambda: to_json(rec, d / "bench.json")),
         ):

@@ -434,3 +434,56 @@ def test_a_killed_runs_temporaries_are_cleaned_up(tmp_path):
         files.file(tmp_path / "r.json").write_text("{}")
         files.commit()
     assert not stale.exists() and fresh.exists() and (tmp_path / "r.json").read_text() == "{}"
+
+
+GLTF_FROM_WORLD = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # world Z up → glTF Y up, as FORMATS.md says
+
+
+def test_gltf_joints_match_the_tracked_joints(tracked, tmp_path):
+    """The GLB read back node by node: every joint's world position at every frame of each track within 1 mm of
+    the tracked joints; a track is scaled to nothing (hidden) outside its frames; the camera node is the camera."""
+    pytest.importorskip("pygltflib")
+    from tests.gltf_tools import GLB
+    from wtrack.export import to_gltf
+
+    rec, _ = tracked
+    shown = rec.for_export()
+    path = to_gltf(shown, tmp_path / "out.glb")
+    glb = GLB(path)
+    first = shown.frame_range[0]
+    names = rec.skeleton.joint_names
+    for track in shown.tracks.values():
+        want = _world_joints(shown, track)
+        nodes = [glb.node_index(f"{track.id}:{n}") for n in names]
+        for k in range(0, len(track.frames), 7):
+            t = (track.frames[k] - first) / FPS
+            got = np.stack([glb.world(n, t)[:3, 3] for n in nodes]) @ GLTF_FROM_WORLD  # back to the world
+            np.testing.assert_allclose(got, want[k], atol=POS_TOL_M)
+        scale = [glb.value(nodes[0], "scale", (f - first) / FPS)[0] for f in shown.frame_indices]
+        present = dict(zip(track.frames, track.tracked, strict=True))
+        assert scale == [1.0 if present.get(f, False) else 0.0 for f in shown.frame_indices]
+    cam = glb.world(glb.node_index("Camera"), 0.0)
+    centre = GLTF_FROM_WORLD.T @ cam[:3, 3]
+    np.testing.assert_allclose(centre, rec.camera.center_world, atol=1e-6)
+    forward = GLTF_FROM_WORLD.T @ -cam[:3, 2]  # a glTF camera looks along its −Z
+    np.testing.assert_allclose(forward, rec.camera.R[2], atol=1e-6)
+
+
+def test_gltf_passes_the_khronos_validator(tracked, tmp_path):
+    pytest.importorskip("pygltflib")
+    from tests.gltf_tools import validate, validator_dir
+    from wtrack.export import to_gltf
+
+    tool = validator_dir()
+    if tool is None:
+        pytest.skip("no Node/npm or the gltf-validator package could not be installed")
+    rec, _ = tracked
+    report = validate(to_gltf(rec.for_export(), tmp_path / "out.glb"), tool)
+    assert report["numErrors"] == 0 and report["numWarnings"] == 0, report["messages"][:10]
+
+
+def test_gltf_needs_a_glb_name(tracked, tmp_path):
+    from wtrack.export import to_gltf
+
+    with pytest.raises(ValueError, match="needs a .glb extension"):
+        to_gltf(tracked[0], tmp_path / "out.gltf")

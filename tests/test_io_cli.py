@@ -423,8 +423,12 @@ def test_export_selection_on_track_and_batch(tmp_path, scene):
     keep = ids[1]
     assert main(["track", "--keypoints", str(npz), *common, "--ids", str(keep), "--frames", "5:15",
                  "--out", str(tmp_path / "sel.json"), "--usd", str(tmp_path / "sel.usda"),
-                 "--bvh", str(tmp_path / "bvh")]) == 0  # fmt: skip
+                 "--bvh", str(tmp_path / "bvh"), "--gltf", str(tmp_path / "sel.glb")]) == 0  # fmt: skip
     doc = _result(tmp_path / "sel.json")
+    import pygltflib
+
+    glb = pygltflib.GLTF2().load_binary(str(tmp_path / "sel.glb"))
+    assert [a.name for a in glb.animations] == [f"Person_{keep}"]
     assert [f["index"] for f in doc["frames"]] == list(range(5, 15))
     assert {p["id"] for f in doc["frames"] for p in f["persons"]} == {keep}
     stage = Usd.Stage.Open(str(tmp_path / "sel.usda"))
@@ -436,12 +440,47 @@ def test_export_selection_on_track_and_batch(tmp_path, scene):
     assert index["files"][0]["first_frame"] == 5 and index["files"][0]["frames"] == 10
     # batch: the same selection, and every format
     out = tmp_path / "batch"
-    assert main(["batch", str(npz), *common[:-1], "--out-dir", str(out), "--formats", "json,usd,bvh", "--ids",
-                 str(keep), "--frames", "5:15"]) == 0  # fmt: skip
+    assert main(["batch", str(npz), *common[:-1], "--out-dir", str(out), "--formats", "json,usd,gltf,bvh",
+                 "--ids", str(keep), "--frames", "5:15"]) == 0  # fmt: skip
     bdoc = _result(out / "kp.json")
     assert [f["index"] for f in bdoc["frames"]] == list(range(5, 15))
     assert {p["id"] for f in bdoc["frames"] for p in f["persons"]} == {keep}
+    assert (out / "kp.glb").is_file()
     assert (out / "kp.usda").is_file() and [p.name for p in (out / "kp_bvh").glob("*.bvh")] == [f"person_{keep}.bvh"]
     for bad in (["--ids", "a,b"], ["--frames", "9:3"], ["--frames", "x"], ["--min-track-frames", "-1"]):
         assert main(["track", "--keypoints", str(npz), *common, *bad, "--out", str(tmp_path / "x.json")]) == 2
     assert main(["batch", str(npz), *common[:-1], "--out-dir", str(out), "--formats", "fbx"]) == 2
+    assert main(["track", "--keypoints", str(npz), *common, "--gltf", str(tmp_path / "x.gltf")]) == 2
+
+
+def test_street_video_glb_validates_and_reads_back(tmp_path):
+    """The whole street video through the real model to GLB: the Khronos validator reports no errors or warnings,
+    and the GLB's joints (read back node by node) are the result JSON's at three frames, within 1 mm."""
+    pytest.importorskip("pygltflib")
+    from tests.gltf_tools import GLB, validate, validator_dir
+
+    model = shared_path("models/yolo11n_pose/yolo11n-pose.onnx")
+    video = shared_path("data/video/openpose_example/video.avi")
+    out, glb_path = tmp_path / "street.json", tmp_path / "street.glb"
+    assert main(["track", str(video), "--model", str(model), "--fov", "60", "--out", str(out), "--gltf",
+                 str(glb_path), "--quiet"]) == 0  # fmt: skip
+    doc = _result(out)
+    glb = GLB(glb_path)
+    to_gltf_axes = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    first = doc["frames"][0]["index"]
+    checked = 0
+    for f in (doc["frames"][20], doc["frames"][100], doc["frames"][180]):
+        for p in f["persons"]:
+            if p["status"] == "lost":  # hidden in the GLB (scaled to nothing): no invented motion is shown
+                continue
+            nodes = [glb.node_index(f"{p['id']}:{n}") for n in doc["joint_names"]]
+            t = (f["index"] - first) / doc["fps"]
+            got = np.stack([glb.world(n, t)[:3, 3] for n in nodes]) @ to_gltf_axes
+            np.testing.assert_allclose(got, p["joints_world"], atol=1e-3)
+            checked += 1
+    assert checked >= 6
+    tool = validator_dir()
+    if tool is None:
+        pytest.skip("no Node/npm or the gltf-validator package could not be installed")
+    report = validate(glb_path, tool)
+    assert report["numErrors"] == 0 and report["numWarnings"] == 0, report["messages"][:10]

@@ -253,17 +253,19 @@ def cmd_track(args) -> int:
     outputs = Outputs(
         json=Path(args.out) if args.out else None,
         usd=Path(args.usd) if args.usd else None,
+        gltf=Path(args.gltf) if args.gltf else None,
         bvh=Path(args.bvh) if args.bvh else None,
         preview=Path(args.preview) if args.preview else None,
         min_track_frames=args.min_track_frames,
     )
     outputs.ids, outputs.frames = _selection(args)
     streaming = args.serve is not None or args.vmc is not None
-    if not any((outputs.json, outputs.usd, outputs.bvh, outputs.preview)) and not streaming:
+    if not any((outputs.json, outputs.usd, outputs.gltf, outputs.bvh, outputs.preview)) and not streaming:
         outputs.json = Path("wtrack_result.json")
-        _warn(f"no output given: writing {outputs.json} (see --out, --usd, --bvh, --preview)")
+        _warn(f"no output given: writing {outputs.json} (see --out, --usd, --gltf, --bvh, --preview)")
     outputs.check()
-    for p in (outputs.json, outputs.usd, outputs.preview, Path(args.save_camera) if args.save_camera else None):
+    for p in (outputs.json, outputs.usd, outputs.gltf, outputs.preview, Path(args.save_camera) if args.save_camera
+              else None):  # fmt: skip
         if p is not None:
             check_writable(p)
     _check_options(args)
@@ -478,7 +480,7 @@ def cmd_demo(args) -> int:
 def cmd_batch(args) -> int:
     """Many keypoint inputs tracked side by side in one set of arrays; one result JSON per input."""
     from .batch import BatchTracker, slot_bound
-    from .export import to_bvh, to_json, to_usd
+    from .export import to_bvh, to_gltf, to_json, to_usd
     from .export.common import OutputSet, check_writable
     from .io.keypoints import open_keypoints
     from .record import Recording
@@ -492,14 +494,14 @@ def cmd_batch(args) -> int:
     if len(set(names)) != len(names):
         raise UsageError("two inputs share a name; their result files would collide")
     formats = [f.strip() for f in args.formats.split(",") if f.strip()]
-    unknown = [f for f in formats if f not in ("json", "usd", "bvh")]
+    unknown = [f for f in formats if f not in ("json", "usd", "gltf", "bvh")]
     if unknown or not formats:
-        raise UsageError(f"--formats {args.formats}: choose from json, usd, bvh (comma-separated)")
+        raise UsageError(f"--formats {args.formats}: choose from json, usd, gltf, bvh (comma-separated)")
     ids, selected_frames = _selection(args)
     for n in names:
         for f in formats:
-            check_writable(out_dir / {"json": f"{n}.json", "usd": f"{n}.usda", "bvh": f"{n}_bvh"}[f],
-                           directory=f == "bvh")  # fmt: skip
+            name = {"json": f"{n}.json", "usd": f"{n}.usda", "gltf": f"{n}.glb", "bvh": f"{n}_bvh"}[f]
+            check_writable(out_dir / name, directory=f == "bvh")
     device = _device(args.device)
     cfg = _config(args)
     size = _parse_size(args.size) if args.size else _guess_size([d for s in seqs for d in s])
@@ -527,6 +529,8 @@ def cmd_batch(args) -> int:
                 to_json(shown, files.file(out_dir / f"{n}.json"))
             if "usd" in formats:
                 to_usd(shown, files.file(out_dir / f"{n}.usda"))
+            if "gltf" in formats:
+                to_gltf(shown, files.file(out_dir / f"{n}.glb"))
             if "bvh" in formats:
                 to_bvh(shown, files.folder(out_dir / f"{n}_bvh"))
             files.commit()
@@ -590,6 +594,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--height", type=float, metavar="M", help="stature of every person [m]")
     t.add_argument("--out", metavar="result.json", help="wtrack.tracks/1 JSON")
     t.add_argument("--usd", metavar="out.usda", help="USD (UsdSkel) animation, .usda or .usdc")
+    t.add_argument("--gltf", metavar="out.glb", help="glTF 2.0 binary: a skinned skeleton per person, and the camera")
     t.add_argument("--bvh", metavar="DIR", help="one BVH file per person into DIR")
     t.add_argument("--preview", metavar="out.mp4", help="preview video with the reprojected skeletons")
     t.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
@@ -672,8 +677,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--formats",
         default="json",
-        metavar="json,usd,bvh",
-        help="what to write per input: <name>.json, <name>.usda, <name>_bvh/ (default json)",
+        metavar="json,usd,gltf,bvh",
+        help="what to write per input: <name>.json, <name>.usda, <name>.glb, <name>_bvh/ (default json)",
     )
     _add_selection(b)
     b.set_defaults(func=cmd_batch)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import PreviewWriter, check_writable, to_bvh, to_json, to_usd
+from .export import PreviewWriter, check_writable, to_bvh, to_gltf, to_json, to_usd
 from .export.common import OutputSet
 from .offline import ObservationLog, OfflineSettings, refine
 from .record import Recording
@@ -27,6 +27,7 @@ class Outputs:
 
     json: Path | None = None
     usd: Path | None = None
+    gltf: Path | None = None
     bvh: Path | None = None
     preview: Path | None = None
     preview_size: tuple[int, int] | None = None
@@ -44,11 +45,13 @@ class Outputs:
 
     def check(self) -> None:
         """Refuse unwritable outputs before any work is done."""
-        for p in (self.json, self.usd, self.preview):
+        for p in (self.json, self.usd, self.gltf, self.preview):
             if p is not None:
                 check_writable(p)
         if self.usd is not None and Path(self.usd).suffix.lower() not in (".usda", ".usdc", ".usd"):
             raise ValueError(f"{self.usd}: USD output needs a .usda, .usdc or .usd extension")
+        if self.gltf is not None and Path(self.gltf).suffix.lower() != ".glb":
+            raise ValueError(f"{self.gltf}: glTF output needs a .glb extension (binary glTF)")
         if self.preview is not None and Path(self.preview).suffix.lower() not in (".mp4", ".avi"):
             raise ValueError(f"{self.preview}: preview output needs an .mp4 or .avi extension")
         if self.bvh is not None:
@@ -304,6 +307,8 @@ def run(
                     to_json(shown, files.file(outputs.json), extra=stats)
                 if outputs.usd is not None:
                     to_usd(shown, files.file(outputs.usd))
+                if outputs.gltf is not None:
+                    to_gltf(shown, files.file(outputs.gltf))
                 if outputs.bvh is not None:
                     paths = to_bvh(shown, files.folder(outputs.bvh))
                 files.commit()
@@ -311,6 +316,8 @@ def run(
                 summary.written.append(f"JSON {outputs.json}")
             if outputs.usd is not None:
                 summary.written.append(f"USD {outputs.usd}")
+            if outputs.gltf is not None:
+                summary.written.append(f"glTF {outputs.gltf}")
             if outputs.bvh is not None:
                 summary.written.append(f"BVH {outputs.bvh}/ ({len(paths)} files)")
         if late and not summary.interrupted:
