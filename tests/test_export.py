@@ -222,20 +222,59 @@ def test_json_contract(tracked, tmp_path):
 
 
 def test_preview_video_has_every_frame(tracked, tmp_path):
-    """The preview video holds one frame per input frame, at the input's size."""
+    """The preview video holds one frame per input frame: the picture at the asked size, the panel beside it; .mp4
+    is H.264 (what browsers play), .avi Motion JPEG; ``overlay`` is the picture alone."""
+    import av
     import cv2
 
+    from wtrack.export.preview import panel_width
+
     rec, states = tracked
-    path = to_preview(rec, states, tmp_path / "p.mp4", size=(640, 360))
-    cap = cv2.VideoCapture(str(path))
-    n = 0
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        assert img.shape == (360, 640, 3)
-        n += 1
-    assert n == 55
+    wide = 640 + panel_width(360)
+    for name, style, codec, width in (("p.mp4", "panel", "h264", wide), ("o.mp4", "overlay", "h264", 640),
+                                      ("p.avi", "panel", "mjpeg", wide)):  # fmt: skip
+        path = to_preview(rec, states, tmp_path / name, size=(640, 360), style=style)
+        with av.open(str(path)) as f:
+            stream = f.streams.video[0]
+            assert stream.codec_context.name == codec, (name, stream.codec_context.name)
+            if codec == "h264":
+                assert stream.codec_context.pix_fmt == "yuv420p"  # the profile browsers decode
+        cap = cv2.VideoCapture(str(path))
+        n = 0
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            assert img.shape == (360, width, 3), (name, img.shape)
+            n += 1
+        assert n == 55, name
+
+
+def test_preview_panel_never_covers_a_person(tracked, tmp_path):
+    """Every person's projected skeleton lies in the picture; the panel (views, legend, frame number) is drawn
+    beside it and leaves the picture exactly as the overlay style draws it; the legend shows each id's colour."""
+    from wtrack.export.preview import PreviewWriter, colour
+
+    rec, states = tracked
+    panel = PreviewWriter(tmp_path / "p.mp4", rec, (640, 360), "panel")
+    overlay = PreviewWriter(tmp_path / "o.mp4", rec, (640, 360), "overlay")
+    x0, y0, x1, y1 = panel.picture
+    try:
+        for f in (0, 12, 30, 50):
+            a, b = panel.render(None, states[f], f), overlay.render(None, states[f], f)
+            assert np.array_equal(a[:, :x1], b), f"frame {f}: the panel changed the picture"
+            assert a.shape[1] > x1 and (a[:, x1:] != a[0, -1]).any()  # the panel has content
+            for s in states[f]:
+                px = panel.project(s.joints_cam)
+                inside = (px[:, 0] >= 0) & (px[:, 0] < 640) & (px[:, 1] >= 0) & (px[:, 1] < 360)
+                assert np.all(px[inside, 0] < x1)  # every visible joint is in the picture, none under the panel
+                legend = a[y1 - 120 :, x1:].reshape(-1, 3)
+                assert (np.abs(legend.astype(int) - colour(s.id)).max(axis=1) == 0).sum() >= 50, (f, s.id)
+    finally:
+        panel.abort()
+        overlay.abort()
+    with pytest.raises(ValueError, match="--preview-style"):
+        PreviewWriter(tmp_path / "x.mp4", rec, (640, 360), "inset")
 
 
 def test_unwritable_paths_fail_clearly(tmp_path):

@@ -256,6 +256,7 @@ def cmd_track(args) -> int:
         gltf=Path(args.gltf) if args.gltf else None,
         bvh=Path(args.bvh) if args.bvh else None,
         preview=Path(args.preview) if args.preview else None,
+        preview_style=args.preview_style,
         min_track_frames=args.min_track_frames,
     )
     outputs.ids, outputs.frames = _selection(args)
@@ -596,7 +597,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--usd", metavar="out.usda", help="USD (UsdSkel) animation, .usda or .usdc")
     t.add_argument("--gltf", metavar="out.glb", help="glTF 2.0 binary: a skinned skeleton per person, and the camera")
     t.add_argument("--bvh", metavar="DIR", help="one BVH file per person into DIR")
-    t.add_argument("--preview", metavar="out.mp4", help="preview video with the reprojected skeletons")
+    t.add_argument(
+        "--preview",
+        metavar="out.mp4",
+        help="preview video of the reprojected skeletons (.mp4: H.264, browsers play it; .avi)",
+    )
+    t.add_argument("--preview-style", choices=["panel", "overlay"], default="panel",
+                   help="panel: top and side views, ids and frame number beside the picture (default); overlay: the "
+                   "picture with the skeletons only")  # fmt: skip
     t.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
     _add_settings(t)
     t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")

@@ -31,6 +31,8 @@ class Outputs:
     bvh: Path | None = None
     preview: Path | None = None
     preview_size: tuple[int, int] | None = None
+    preview_style: str = "panel"
+    """``panel`` (top and side views, legend and frame number beside the picture) or ``overlay`` (the picture)."""
     min_track_frames: int = 0
     """Tracks fitted in fewer frames are left out of JSON, USD and BVH (see :meth:`Recording.for_export`)."""
     ids: set[int] | None = None
@@ -241,7 +243,7 @@ def run(
     preview = None
     if outputs.preview is not None:
         size = outputs.preview_size or (cam.width or 1280, cam.height or 720)
-        preview = PreviewWriter(outputs.preview, rec, size)
+        preview = PreviewWriter(outputs.preview, rec, size, outputs.preview_style)
     summary = Summary()
     det_ms, fit_ms = [], []
     if progress and not kernels_cached():
@@ -270,7 +272,7 @@ def run(
                     if (preview is not None or streams) and outputs.selects(index):
                         visible = states if outputs.ids is None else [s for s in states if s.id in outputs.ids]
                         if preview is not None:
-                            preview.write(image, visible)
+                            preview.write(image, visible, index)
                         for stream in streams or ():
                             stream.send(index, visible, tracker.camera, t_read)
                     if on_frame is not None:
