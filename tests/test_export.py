@@ -346,6 +346,45 @@ def test_blender_imports_one_armature_per_person(tracked, tmp_path):
     assert checked >= 15
 
 
+def test_fbx_reimported_by_blender_has_the_tracked_joints(tracked, tmp_path):
+    """FBX (written by Blender from the USD) imported back into Blender: one armature per person, each joint
+    within 1 mm of the tracked joint at three frames."""
+    bpy = pytest.importorskip("bpy", reason="bpy not installed (pip install -e '.[blender]', Python 3.11)")
+    from wtrack.export.fbx import to_fbx
+
+    rec, _ = tracked
+    path = to_fbx(rec.for_export(), tmp_path / "out.fbx")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_scene.fbx(filepath=str(path), axis_forward="-Z", axis_up="Y", use_anim=True, anim_offset=0.0)
+    arms = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    assert len(arms) == len(rec.tracks)
+    scene = bpy.context.scene
+    checked = 0
+    for track in rec.tracks.values():
+        arm = next(a for a in arms if any(f"Person_{track.id}" in n for n in (a.name, a.parent.name if a.parent
+                                                                               else "")))  # fmt: skip
+        want = _world_joints(rec, track)
+        for k in (0, len(track.frames) // 2, len(track.frames) - 1):
+            scene.frame_set(track.frames[k])
+            for j, name in enumerate(rec.skeleton.joint_names):
+                pb = arm.pose.bones.get(name)
+                if pb is not None:
+                    np.testing.assert_allclose(np.array(arm.matrix_world @ pb.head), want[k][j], atol=POS_TOL_M)
+                    checked += 1
+    assert checked >= 2 * 3 * 20
+
+
+def test_fbx_without_blender_says_how(tracked, tmp_path, monkeypatch):
+    import sys
+
+    from wtrack.export.fbx import to_fbx
+
+    monkeypatch.setitem(sys.modules, "bpy", None)
+    with pytest.raises(ValueError, match=r"FBX export needs Blender's Python module: pip install 'wtrack\[blender\]'"):
+        to_fbx(tracked[0], tmp_path / "out.fbx")
+    assert not (tmp_path / "out.fbx").exists()
+
+
 def _with_gaps(rec):
     """A copy of ``rec`` whose track 0 is lost (extrapolated) in frames 10-14 and from frame 45 on, plus a track 99
     fitted in only 4 frames."""
@@ -526,3 +565,20 @@ def test_gltf_needs_a_glb_name(tracked, tmp_path):
 
     with pytest.raises(ValueError, match="needs a .glb extension"):
         to_gltf(tracked[0], tmp_path / "out.gltf")
+
+
+def test_cli_fbx_without_blender_is_refused_before_tracking(tmp_path, capsys):
+    """Without bpy, --fbx is refused up front in one line (nothing tracked, nothing written)."""
+    from wtrack.cli import main
+    from wtrack.export.fbx import fbx_available
+    from wtrack.io.keypoints import write_npz
+
+    if fbx_available():
+        pytest.skip("bpy is installed here: the refusal cannot be seen")
+    scene = make_scene([PersonSpec(1.7, (-1.0, 5.0), (1.0, 5.0))], 5, layout="body25")
+    npz = write_npz(tmp_path / "kp.npz", scene.frames, fps=30.0)
+    assert main(["track", "--keypoints", str(npz), "--size", "1280x720", "--fbx", str(tmp_path / "o.fbx"),
+                 "--out", str(tmp_path / "r.json"), "--quiet"]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--fbx" in err and "pip install 'wtrack[blender]'" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kp.npz"]

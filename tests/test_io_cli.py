@@ -449,7 +449,7 @@ def test_export_selection_on_track_and_batch(tmp_path, scene):
     assert (out / "kp.usda").is_file() and [p.name for p in (out / "kp_bvh").glob("*.bvh")] == [f"person_{keep}.bvh"]
     for bad in (["--ids", "a,b"], ["--frames", "9:3"], ["--frames", "x"], ["--min-track-frames", "-1"]):
         assert main(["track", "--keypoints", str(npz), *common, *bad, "--out", str(tmp_path / "x.json")]) == 2
-    assert main(["batch", str(npz), *common[:-1], "--out-dir", str(out), "--formats", "fbx"]) == 2
+    assert main(["batch", str(npz), *common[:-1], "--out-dir", str(out), "--formats", "obj"]) == 2
     assert main(["track", "--keypoints", str(npz), *common, "--gltf", str(tmp_path / "x.gltf")]) == 2
 
 

@@ -254,6 +254,7 @@ def cmd_track(args) -> int:
         json=Path(args.out) if args.out else None,
         usd=Path(args.usd) if args.usd else None,
         gltf=Path(args.gltf) if args.gltf else None,
+        fbx=Path(args.fbx) if args.fbx else None,
         bvh=Path(args.bvh) if args.bvh else None,
         preview=Path(args.preview) if args.preview else None,
         preview_style=args.preview_style,
@@ -261,7 +262,7 @@ def cmd_track(args) -> int:
     )
     outputs.ids, outputs.frames = _selection(args)
     streaming = args.serve is not None or args.vmc is not None
-    if not any((outputs.json, outputs.usd, outputs.gltf, outputs.bvh, outputs.preview)) and not streaming:
+    if not any((outputs.json, outputs.usd, outputs.gltf, outputs.fbx, outputs.bvh, outputs.preview)) and not streaming:
         outputs.json = Path("wtrack_result.json")
         _warn(f"no output given: writing {outputs.json} (see --out, --usd, --gltf, --bvh, --preview)")
     outputs.check()
@@ -495,13 +496,19 @@ def cmd_batch(args) -> int:
     if len(set(names)) != len(names):
         raise UsageError("two inputs share a name; their result files would collide")
     formats = [f.strip() for f in args.formats.split(",") if f.strip()]
-    unknown = [f for f in formats if f not in ("json", "usd", "gltf", "bvh")]
+    unknown = [f for f in formats if f not in ("json", "usd", "gltf", "fbx", "bvh")]
     if unknown or not formats:
-        raise UsageError(f"--formats {args.formats}: choose from json, usd, gltf, bvh (comma-separated)")
+        raise UsageError(f"--formats {args.formats}: choose from json, usd, gltf, fbx, bvh (comma-separated)")
+    if "fbx" in formats:
+        from .export.fbx import NEEDS_BPY, fbx_available
+
+        if not fbx_available():
+            raise UsageError(f"--formats fbx: {NEEDS_BPY}")
     ids, selected_frames = _selection(args)
     for n in names:
         for f in formats:
-            name = {"json": f"{n}.json", "usd": f"{n}.usda", "gltf": f"{n}.glb", "bvh": f"{n}_bvh"}[f]
+            name = {"json": f"{n}.json", "usd": f"{n}.usda", "gltf": f"{n}.glb", "fbx": f"{n}.fbx",
+                    "bvh": f"{n}_bvh"}[f]  # fmt: skip
             check_writable(out_dir / name, directory=f == "bvh")
     device = _device(args.device)
     cfg = _config(args)
@@ -532,6 +539,10 @@ def cmd_batch(args) -> int:
                 to_usd(shown, files.file(out_dir / f"{n}.usda"))
             if "gltf" in formats:
                 to_gltf(shown, files.file(out_dir / f"{n}.glb"))
+            if "fbx" in formats:
+                from .export.fbx import to_fbx
+
+                to_fbx(shown, files.file(out_dir / f"{n}.fbx"))
             if "bvh" in formats:
                 to_bvh(shown, files.folder(out_dir / f"{n}_bvh"))
             files.commit()
@@ -596,6 +607,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", metavar="result.json", help="wtrack.tracks/1 JSON")
     t.add_argument("--usd", metavar="out.usda", help="USD (UsdSkel) animation, .usda or .usdc")
     t.add_argument("--gltf", metavar="out.glb", help="glTF 2.0 binary: a skinned skeleton per person, and the camera")
+    t.add_argument("--fbx", metavar="out.fbx", help="FBX through Blender (needs bpy: pip install 'wtrack[blender]')")
     t.add_argument("--bvh", metavar="DIR", help="one BVH file per person into DIR")
     t.add_argument(
         "--preview",
@@ -685,8 +697,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--formats",
         default="json",
-        metavar="json,usd,gltf,bvh",
-        help="what to write per input: <name>.json, <name>.usda, <name>.glb, <name>_bvh/ (default json)",
+        metavar="json,usd,gltf,fbx,bvh",
+        help="what to write per input: <name>.json, <name>.usda, <name>.glb, <name>.fbx (needs bpy), <name>_bvh/ "
+        "(default json)",
     )
     _add_selection(b)
     b.set_defaults(func=cmd_batch)

@@ -28,6 +28,8 @@ class Outputs:
     json: Path | None = None
     usd: Path | None = None
     gltf: Path | None = None
+    fbx: Path | None = None
+    """FBX through Blender (needs bpy: :mod:`wtrack.export.fbx`)."""
     bvh: Path | None = None
     preview: Path | None = None
     preview_size: tuple[int, int] | None = None
@@ -47,13 +49,20 @@ class Outputs:
 
     def check(self) -> None:
         """Refuse unwritable outputs before any work is done."""
-        for p in (self.json, self.usd, self.gltf, self.preview):
+        for p in (self.json, self.usd, self.gltf, self.fbx, self.preview):
             if p is not None:
                 check_writable(p)
         if self.usd is not None and Path(self.usd).suffix.lower() not in (".usda", ".usdc", ".usd"):
             raise ValueError(f"{self.usd}: USD output needs a .usda, .usdc or .usd extension")
         if self.gltf is not None and Path(self.gltf).suffix.lower() != ".glb":
             raise ValueError(f"{self.gltf}: glTF output needs a .glb extension (binary glTF)")
+        if self.fbx is not None:
+            from .export.fbx import NEEDS_BPY, fbx_available
+
+            if Path(self.fbx).suffix.lower() != ".fbx":
+                raise ValueError(f"{self.fbx}: FBX output needs a .fbx extension")
+            if not fbx_available():
+                raise ValueError(f"--fbx {self.fbx}: {NEEDS_BPY}")
         if self.preview is not None and Path(self.preview).suffix.lower() not in (".mp4", ".avi"):
             raise ValueError(f"{self.preview}: preview output needs an .mp4 or .avi extension")
         if self.bvh is not None:
@@ -311,6 +320,10 @@ def run(
                     to_usd(shown, files.file(outputs.usd))
                 if outputs.gltf is not None:
                     to_gltf(shown, files.file(outputs.gltf))
+                if outputs.fbx is not None:
+                    from .export.fbx import to_fbx
+
+                    to_fbx(shown, files.file(outputs.fbx))
                 if outputs.bvh is not None:
                     paths = to_bvh(shown, files.folder(outputs.bvh))
                 files.commit()
@@ -320,6 +333,8 @@ def run(
                 summary.written.append(f"USD {outputs.usd}")
             if outputs.gltf is not None:
                 summary.written.append(f"glTF {outputs.gltf}")
+            if outputs.fbx is not None:
+                summary.written.append(f"FBX {outputs.fbx}")
             if outputs.bvh is not None:
                 summary.written.append(f"BVH {outputs.bvh}/ ({len(paths)} files)")
         if late and not summary.interrupted:

@@ -11,20 +11,19 @@ exports' stage world (:func:`wtrack.record.stage_transform`: the camera level at
 from __future__ import annotations
 
 import base64
-import contextlib
 import errno
 import http.server
 import json
 import math
 import mimetypes
 import os
-import sys
 import threading
 from pathlib import Path
 
 import numpy as np
 
 from ..camera import Camera
+from ..export.common import quiet_fd
 from ..export.json_io import read_json
 from ..export.preview import PALETTE  # the preview's colours, so an id looks the same in both
 from ..record import stage_transform
@@ -181,7 +180,7 @@ def browser_video(path: str | Path, out: str | Path | None = None, *, width: int
             fd, name = tempfile.mkstemp(prefix="wtrack_view_", suffix=".webm")
             os.close(fd)
             out = name
-        with _quiet_stderr():  # OpenCV prints a harmless "tag 'VP80' is not supported ... falling back" for WebM
+        with quiet_fd(2):  # OpenCV prints a harmless "tag 'VP80' is not supported ... falling back" for WebM
             writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"VP80"), fps, size)
         if not writer.isOpened():
             raise ValueError(f"--video {p}: this OpenCV cannot write WebM to convert it; give an H.264 MP4")
@@ -202,20 +201,6 @@ def browser_video(path: str | Path, out: str | Path | None = None, *, width: int
         return Path(out)
     finally:
         cap.release()
-
-
-@contextlib.contextmanager
-def _quiet_stderr():
-    """File descriptor 2 sent to /dev/null for the block (messages that native code prints directly)."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 def _attr(text: str) -> str:
