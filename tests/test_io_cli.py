@@ -167,12 +167,22 @@ def test_cli_track_video_with_model(tmp_path, capsys):
 
 def test_cli_demo(tmp_path, capsys):
     """``wtrack demo`` writes USD, JSON and a preview and prints its accuracy against its own truth."""
-    rc = main(["demo", "--out-dir", str(tmp_path), "--frames", "90", "--quiet"])
+    rc = main(["demo", "--out-dir", str(tmp_path), "--length", "90", "--quiet"])
     assert rc == 0
     for name in ("demo.usda", "demo.json", "demo_preview.mp4"):
         assert (tmp_path / name).stat().st_size > 0
     text = capsys.readouterr().out
     assert "MPJPE" in text and "identity" in text and "coverage" in text
+    # The same selection options as track and batch.
+    sel = tmp_path / "sel"
+    assert main(["demo", "--out-dir", str(sel), "--length", "60", "--ids", "0,1", "--frames", "10:40",
+                 "--no-preview", "--quiet"]) == 0  # fmt: skip
+    doc = _result(sel / "demo.json")
+    assert [f["index"] for f in doc["frames"]] == list(range(10, 40))
+    assert {p["id"] for f in doc["frames"] for p in f["persons"]} == {0, 1}
+    capsys.readouterr()
+    assert main(["demo", "--frames", "90", "--quiet"]) == 2
+    assert "--length 90" in capsys.readouterr().err
 
 
 def test_models_download_with_checksum(tmp_path, monkeypatch, capsys):

@@ -460,9 +460,16 @@ def cmd_demo(args) -> int:
 
     from .demo import run_demo
 
+    if args.frames is not None and ":" not in args.frames and args.frames.strip().isdigit():
+        raise UsageError(f"--frames {args.frames}: the scene's length is --length {args.frames}; --frames takes "
+                         "FIRST:END, the input frames to export")  # fmt: skip
+    if not 1 <= args.length <= 100_000:
+        raise UsageError(f"--length must be 1 to 100000 frames, got {args.length}")
+    ids, frames = _selection(args)
     out = Path(args.out_dir) if args.out_dir else Path(tempfile.mkdtemp(prefix="wtrack_demo_"))
     device = _device(args.device)
-    res = run_demo(out, frames=args.frames, device=device, preview=not args.no_preview, progress=not args.quiet)
+    res = run_demo(out, frames=args.length, device=device, preview=not args.no_preview, progress=not args.quiet,
+                   ids=ids, export_frames=frames, min_track_frames=args.min_track_frames)  # fmt: skip
     for line in res["summary"].lines():
         print(line)
     print(
@@ -677,7 +684,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--out-dir", help="where demo.usda, demo.json and demo_preview.mp4 go (default: a new temporary folder)"
     )
-    d.add_argument("--frames", type=int, default=240, help="length of the generated scene (default 240, 8 s)")
+    d.add_argument("--length", type=int, default=240, metavar="N",
+                   help="length of the generated scene in frames (default 240, 8 s)")  # fmt: skip
+    _add_selection(d)
     d.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
     d.add_argument("--no-preview", action="store_true", help="skip the preview video")
     d.add_argument("--quiet", action="store_true", help="no progress bar")

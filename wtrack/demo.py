@@ -30,8 +30,11 @@ def demo_people(frames: int) -> list[PersonSpec]:
 
 
 def run_demo(out_dir: str | Path, *, frames: int = 240, device: str | None = None, preview: bool = True,
-             progress: bool = True) -> dict:  # fmt: skip
-    """Write ``demo.usda``, ``demo.json`` and ``demo_preview.mp4`` into ``out_dir``; return the accuracy."""
+             progress: bool = True, ids: set[int] | None = None, export_frames: tuple | None = None,
+             min_track_frames: int = 10) -> dict:  # fmt: skip
+    """Write ``demo.usda``, ``demo.json`` and ``demo_preview.mp4`` into ``out_dir``; return the accuracy (of every
+    track: ``ids``, ``export_frames`` = (first, end) and ``min_track_frames`` choose what the files hold, as for
+    ``wtrack track``)."""
     t0 = time.perf_counter()
     out = Path(out_dir)
     scene = make_scene(demo_people(frames), frames, layout="body25", fps=FPS, noise_px=2.0, dropout=0.05, seed=7)
@@ -52,6 +55,9 @@ def run_demo(out_dir: str | Path, *, frames: int = 240, device: str | None = Non
         json=out / "demo.json",
         usd=out / "demo.usda",
         preview=out / "demo_preview.mp4" if preview else None,
+        min_track_frames=min_track_frames,
+        ids=ids,
+        frames=export_frames,
     )
     summary, _ = run(
         tracker,
