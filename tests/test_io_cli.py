@@ -494,3 +494,32 @@ def test_street_video_glb_validates_and_reads_back(tmp_path):
         pytest.skip("no Node/npm or the gltf-validator package could not be installed")
     report = validate(glb_path, tool)
     assert report["numErrors"] == 0 and report["numWarnings"] == 0, report["messages"][:10]
+
+
+def test_progress_on_a_terminal_and_in_a_log(monkeypatch):
+    """On a terminal the progress is tqdm's bar (rate and ETA); in a log, one plain line per 10% with rate and ETA."""
+    import io
+
+    from wtrack.pipeline import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    term = Terminal()
+    monkeypatch.setattr("sys.stderr", term)
+    bar = Progress(200, label="tracking")
+    for k in range(1, 201):
+        bar.update(k, 3)
+    bar.close()
+    text = term.getvalue()
+    assert "tracking" in text and "200/200" in text and "frame/s" in text and "3 persons" in text and "\r" in text
+    log = io.StringIO()
+    monkeypatch.setattr("sys.stderr", log)
+    bar = Progress(200, label="tracking")
+    for k in range(1, 201):
+        bar.update(k, 3)
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert 10 <= len(lines) <= 11 and all(line.startswith("tracking [") for line in lines)
+    assert "ETA" in lines[5] and "frames/s" in lines[5] and lines[-1].startswith("tracking [" + "#" * 30 + "] 200/200")

@@ -105,38 +105,61 @@ class Summary:
 
 
 class Progress:
-    """A plain progress bar on stderr (a line every 10% when stderr is not a terminal)."""
+    """Progress on stderr: a tqdm bar (rate, ETA) on a terminal; elsewhere (a log, a pipe) one plain line every 10%
+    (every 100 items when the total is unknown), so logs stay readable.
+
+    Args:
+        total: items expected (None when unknown: a webcam); label: what is being done; enabled: False prints
+        nothing; unit: the items' name (plural).
+    """
 
     def __init__(self, total: int | None, label: str = "tracking", enabled: bool = True, unit: str = "frames") -> None:
         self.total, self.label, self.enabled, self.unit = total, label, enabled, unit
         self.tty = sys.stderr.isatty()
         self.t0 = time.perf_counter()
         self._last_decile = -1
+        self._bar = None
+        if enabled and self.tty:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=label, unit=" " + unit.rstrip("s"), file=sys.stderr,
+                             dynamic_ncols=True, leave=True)  # fmt: skip
 
     def update(self, done: int, persons: int | None) -> None:
         if not self.enabled:
             return
-        rate = done / max(time.perf_counter() - self.t0, 1e-9)
+        if self._bar is not None:
+            if persons is not None:
+                self._bar.set_postfix_str(f"{persons} persons", refresh=False)
+            self._bar.update(done - self._bar.n)
+            return
+        elapsed = max(time.perf_counter() - self.t0, 1e-9)
+        rate = done / elapsed
         who = f", {persons} persons" if persons is not None else ""
-        speed = f", {rate:.1f} fps" if self.unit == "frames" else ""
+        speed = f", {rate:.1f} {self.unit}/s" if rate > 0 else ""
         if self.total:
             frac = min(done / self.total, 1.0)
             bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-            text = f"{self.label} [{bar}] {done}/{self.total} {self.unit}{who}{speed}"
+            eta = f", ETA {_clock((self.total - done) / rate)}" if 0 < done < self.total else ""
+            text = f"{self.label} [{bar}] {done}/{self.total} {self.unit}{who}{speed}{eta}"
             decile = int(frac * 10)
         else:
             text = f"{self.label}: {done} {self.unit}{who}{speed}"
             decile = done // 100
-        if self.tty:
-            sys.stderr.write("\r" + text)
-            sys.stderr.flush()
-        elif decile != self._last_decile:
+        if decile != self._last_decile:
             self._last_decile = decile
             sys.stderr.write(text + "\n")
 
     def close(self) -> None:
-        if self.enabled and self.tty:
-            sys.stderr.write("\n")
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def _clock(seconds: float) -> str:
+    """``m:ss`` (or ``h:mm:ss``) of a duration [s]."""
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
 def kernels_cached(cache_dir: str | Path | None = None) -> bool:
