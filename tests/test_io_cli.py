@@ -523,3 +523,23 @@ def test_progress_on_a_terminal_and_in_a_log(monkeypatch):
     lines = log.getvalue().splitlines()
     assert 10 <= len(lines) <= 11 and all(line.startswith("tracking [") for line in lines)
     assert "ETA" in lines[5] and "frames/s" in lines[5] and lines[-1].startswith("tracking [" + "#" * 30 + "] 200/200")
+
+
+def test_height_option_forms(tmp_path, scene, capsys):
+    """--height takes a stature for everyone, ID:M per track id, or both; anything else is one line, exit 2."""
+    from wtrack.cli import _parse_heights
+
+    assert _parse_heights("1.7") == (1.7, None)
+    assert _parse_heights("0:1.62,3:1.85") == (None, "0:1.62,3:1.85")
+    assert _parse_heights("1.70, 3:1.85") == (1.7, "3:1.85")
+    npz = write_npz(tmp_path / "kp.npz", scene.frames)
+    for bad in ("x:1.7", "0:9", "1.7,1.8", "0:1.7:2", "tall", "inf"):
+        assert main(["track", "--keypoints", str(npz), "--size", "1280x720", "--height", bad, "--quiet",
+                     "--out", str(tmp_path / "r.json")]) == 2, bad  # fmt: skip
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "--height" in err, err
+    out = tmp_path / "ok.json"
+    assert main(["track", "--keypoints", str(npz), "--size", "1280x720", "--height", "0:1.60", "--quiet",
+                 "--out", str(out)]) == 0  # fmt: skip
+    heights = {t["id"]: t["height"] for t in _result(out)["tracks"]}
+    assert abs(heights[0] - 1.60) < 0.005

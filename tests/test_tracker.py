@@ -323,3 +323,33 @@ def test_a_crouching_or_sitting_person_seen_from_the_front_is_not_mirrored(motio
         err[on] = np.mean(rel[0][5:]) * 1e3
         assert tr.ids_issued == 1 and all(len(f) == 1 for f in result)
     assert err[True] < 60.0 and err[True] < 0.3 * err[False], err
+
+
+def test_known_heights_per_track_id_are_the_exported_heights():
+    """``heights`` (``--height ID:M``) sizes those tracks so that their exported stature (segment scales included)
+    is the given one, within 0.3%; other tracks are sized from the floor as before."""
+    from wtrack.record import Recording
+
+    people = [PersonSpec(1.62, (-1.5, 5.0), (-0.5, 5.0), motion="walk"),
+              PersonSpec(1.90, (1.5, 5.5), (0.5, 5.5), motion="walk", phase=1.0),
+              PersonSpec(1.75, (0.0, 7.0), (0.0, 7.5), motion="walk", phase=2.0)]  # fmt: skip
+    scene = make_scene(people, 40, layout="body25", noise_px=1.0, seed=4)
+    base = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    for det in scene.frames:
+        states = base.update(det)
+    ids = sorted(s.id for s in states)
+    free = {s.id: s.height for s in states}
+    given = {ids[0]: 1.50, ids[1]: 2.05}
+    cfg = TrackerConfig(heights=",".join(f"{k}:{v}" for k, v in given.items()))
+    tracker = Tracker(scene.camera, cfg, layout="body25")
+    rec = Recording.for_tracker(tracker, 30.0)
+    for det in scene.frames:
+        states = tracker.update(det)
+        rec.add(det.index, states)
+    by_id = {s.id: s for s in states}
+    for tid, want in given.items():
+        assert abs(by_id[tid].height / want - 1) < 0.003, (tid, by_id[tid].height, want)
+        assert abs(rec.stature(rec.tracks[tid]) / want - 1) < 0.003
+    assert abs(by_id[ids[2]].height - free[ids[2]]) < 0.02  # the third is sized as without the option
+    with pytest.raises(ValueError, match="expected ID:METRES"):
+        TrackerConfig(heights="0:7")

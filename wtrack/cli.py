@@ -68,8 +68,8 @@ def _check_options(args) -> None:
         bad("--fov", args.fov, "must be a horizontal field of view in (0, 180) degrees")
     if args.max_frames is not None and args.max_frames < 1:
         bad("--max-frames", args.max_frames, "must be >= 1")
-    if args.height is not None and not (math.isfinite(args.height) and 0.3 <= args.height <= 3.0):
-        bad("--height", args.height, "is a stature in metres (0.3-3.0)")
+    if args.height is not None:
+        _parse_heights(args.height)  # a one-line error before any work
 
 
 def _selection(args) -> tuple[set[int] | None, tuple[int | None, int | None] | None]:
@@ -125,13 +125,38 @@ def _add_selection(p) -> None:
                    help="export only input frames FIRST <= n < END (either side may be omitted: 100:)")  # fmt: skip
 
 
+def _parse_heights(text: str) -> tuple[float | None, str | None]:
+    """--height: ``M`` (everyone), ``ID:M,ID:M`` (those track ids) or both (``1.70,3:1.85``) → (size, heights)."""
+    everyone, per_id = None, []
+    for item in str(text).split(","):
+        item = item.strip()
+        if not item:
+            continue
+        tid, sep, m = item.rpartition(":")
+        try:
+            value = float(m)
+            if sep:
+                int(tid)
+        except ValueError:
+            value = float("nan")
+        if not (0.3 <= value <= 3.0) or (sep and (not tid.strip().isdigit())) or (not sep and everyone is not None):
+            raise UsageError(f"--height {text}: expected a stature in metres (0.3-3.0) for everyone and/or ID:METRES "
+                             "per track id, e.g. 1.70 or 0:1.62,3:1.85")  # fmt: skip
+        if sep:
+            per_id.append(f"{int(tid)}:{value}")
+        else:
+            everyone = value
+    return everyone, ",".join(per_id) or None
+
+
 def _config(args):
     """The tracker settings: the preset, then --height, then every --set key=value (validated)."""
     from .config import TrackerConfig, apply_settings
 
     cfg = TrackerConfig.paper() if args.preset == "paper" else TrackerConfig()
     if args.height is not None:
-        cfg = cfg.replace(size=args.height)
+        everyone, per_id = _parse_heights(args.height)
+        cfg = cfg.replace(size=everyone, heights=per_id)
     try:
         return apply_settings(cfg, args.set or [])
     except ValueError as e:
@@ -271,8 +296,6 @@ def cmd_track(args) -> int:
         if p is not None:
             check_writable(p)
     _check_options(args)
-    if args.height is not None and not (0.3 <= args.height <= 3.0):
-        raise UsageError(f"--height is a stature in metres (0.3-3.0), got {args.height}")
     device = _device(args.device)
     cfg = _config(args)
 
@@ -610,7 +633,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view when there is no camera file")
     t.add_argument("--size", metavar="WxH", help="frame size of keypoint input (guessed when absent)")
     t.add_argument("--fps", type=float, metavar="F", help="frame rate (the video's, or 30)")
-    t.add_argument("--height", type=float, metavar="M", help="stature of every person [m]")
+    t.add_argument("--height", metavar="M|ID:M,...",
+                   help="known statures [m]: M for everyone, ID:M for a track id (ids from an earlier run), e.g. "
+                   "1.70 or 0:1.62,3:1.85 (exported heights then match)")  # fmt: skip
     t.add_argument("--out", metavar="result.json", help="wtrack.tracks/1 JSON")
     t.add_argument("--usd", metavar="out.usda", help="USD (UsdSkel) animation, .usda or .usdc")
     t.add_argument("--gltf", metavar="out.glb", help="glTF 2.0 binary: a skinned skeleton per person, and the camera")
@@ -699,7 +724,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view when there is no camera file")
     b.add_argument("--size", metavar="WxH", help="frame size of the inputs (guessed when absent)")
     b.add_argument("--fps", type=float, help="frame rate of the inputs (the input's, or 30)")
-    b.add_argument("--height", type=float, metavar="M", help="stature of every person [m]")
+    b.add_argument(
+        "--height",
+        metavar="M|ID:M,...",
+        help="known statures [m]: M for everyone, ID:M for a track id of each input, e.g. 1.70",
+    )
     b.add_argument("--device", default="cpu", help="cpu or cuda (Warp device for the solve)")
     _add_settings(b)
     b.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")

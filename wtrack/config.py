@@ -83,6 +83,9 @@ class TrackerConfig:
     """Place each new skeleton by Eq. 2–3 (paper §4.2); False starts from the zero pose, as the paper's ablation."""
     size: float | None = None
     """Size [m] (height) of every person when the caller knows it; per-candidate sizes in Detections win."""
+    heights: str | None = None
+    """Known statures [m] of particular track ids, ``"ID:M,ID:M"`` (ids from an earlier run of the same input): such
+    a track's skeleton is sized so that its exported height (segment scales included) is the given one."""
     size_frames: int = 15
     """Frames over which a ground-plane height estimate is refined (median) after a track appears."""
     depth_fraction: float | None = None
@@ -115,6 +118,7 @@ class TrackerConfig:
 
     def __post_init__(self) -> None:
         self.solver = Solver(self.solver)
+        self.height_of  # noqa: B018 (parses and checks ``heights``: ValueError now, not at the first spawn)
         checks = {
             "iterations": self.iterations >= 0,
             "w_limit": self.w_limit >= 0,
@@ -174,6 +178,24 @@ class TrackerConfig:
             w_pose=self.w_pose if self.w_pose is not None else t.get("w_pose", 1.0),
             w_smooth=self.w_smooth if self.w_smooth is not None else t.get("w_smooth", 0.5),
         )
+
+    @property
+    def height_of(self) -> dict[int, float]:
+        """``heights`` parsed: track id → stature [m]."""
+        out: dict[int, float] = {}
+        for item in (self.heights or "").split(","):
+            if not item.strip():
+                continue
+            tid, sep, m = item.partition(":")
+            try:
+                tid_i, m_f = int(tid), float(m)
+            except ValueError:
+                tid_i, m_f = -1, float("nan")
+            if not sep or tid_i < 0 or not (0.3 <= m_f <= 3.0):
+                raise ValueError(f"heights {item.strip()!r}: expected ID:METRES, a track id and a stature of "
+                                 "0.3-3.0 m, e.g. 0:1.62,3:1.80")  # fmt: skip
+            out[tid_i] = m_f
+        return out
 
     def replace(self, **changes) -> TrackerConfig:
         return replace(self, **changes)

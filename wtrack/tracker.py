@@ -153,6 +153,7 @@ class Tracker:
         self.camera = camera
         self.skeleton = skeleton if isinstance(skeleton, Skeleton) else load_skeleton(skeleton)
         self.config = (config or TrackerConfig()).resolved(self.skeleton)
+        self._known_heights = self.config.height_of  # track id -> stature [m] the user gave
         self.layout = layout
         self.K = len(self.skeleton.layout_sites(layout))
         self.device = wp.get_device(device)
@@ -355,6 +356,7 @@ class Tracker:
         sl.age = np.where(sl.id >= 0, sl.age + 1, sl.age)
         sl.id[lost & (sl.time_since_update > cfg.max_age + cfg.reid_frames)] = -1
         self._refine_sizes(frame.candidates, frame.matches)
+        self._keep_known_heights(np.nonzero(solve)[0])
         self._self_calibrate(frame)
         if self.observation_log is not None:
             for s in np.nonzero(solve)[0]:
@@ -538,11 +540,14 @@ class Tracker:
             self._grow(self.capacity + len(idx) - len(free))
             free = self.slots.free()
         sl, out = self.slots, []
+        known = self._known_heights
         for i, m in enumerate(idx):
             s = int(free[i])
             sl.id[s] = self._ids_issued
             self._ids_issued += 1
             sl.age[s] = sl.time_since_update[s] = sl.hist_n[s] = sl.size_from[s] = 0
+            if int(sl.id[s]) in known:  # a stature the user gave for this id: kept (see _keep_known_heights)
+                size[i], fixed[i] = known[int(sl.id[s])], True
             sl.fixed_size[s] = fixed[i]
             sl.size_samples[s] = [] if fixed[i] or not np.isfinite(size[i]) else [float(size[i])]
             self._set_size(s, float(size[i]))
@@ -615,6 +620,22 @@ class Tracker:
         self.slots.bone[s] = bones
         self.slots.kpoff[s] = kps
         self.slots.kp_floor[s] = np.where(self._contact, self.roles.rest_height * size, 0.0)
+
+    def _keep_known_heights(self, solved: np.ndarray) -> None:
+        """Tracks whose stature the user gave (``config.heights``): the fitted segment scales change the exported
+        height (size × scales), so the size is rescaled to keep size × scales at the given stature (whenever it
+        drifts by more than 0.3%, so the offsets are re-uploaded only while the scales settle)."""
+        known = self._known_heights
+        if not known:
+            return
+        sl = self.slots
+        for s in solved:
+            want = known.get(int(sl.id[s]))
+            if want is None:
+                continue
+            got = float(self.skeleton.stature(sl.size[s], sl.hist1[s]))
+            if abs(got / want - 1.0) > 0.003:
+                self._set_size(int(s), float(sl.size[s]) * want / got)
 
     def _refine_sizes(self, cand: Candidates, matches: np.ndarray) -> None:
         """Median of the ground-plane size over a track's first ``size_frames`` frames (paper §4.1, made robust)."""
