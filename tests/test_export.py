@@ -582,3 +582,17 @@ def test_cli_fbx_without_blender_is_refused_before_tracking(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--fbx" in err and "pip install 'wtrack[blender]'" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kp.npz"]
+
+
+def test_formats_doc_names_every_result_json_field(tracked, tmp_path):
+    """docs/FORMATS.md describes every field the result JSON holds (top level, tracks, frames, persons, summary)."""
+    from pathlib import Path
+
+    rec, _ = tracked
+    doc = json.loads(to_json(rec, tmp_path / "r.json", extra={"summary": {"frames": 1, "fit_ms": 1.0,
+                                                                          "detect_ms": None}}).read_text())  # fmt: skip
+    keys = set(doc) | set(doc["tracks"][0]) | set(doc["frames"][0]) | set(doc["summary"]) | set(doc["camera"])
+    keys |= {k for f in doc["frames"] for p in f["persons"] for k in p}
+    text = (Path(__file__).resolve().parents[1] / "docs" / "FORMATS.md").read_text()
+    missing = sorted(k for k in keys if f"`{k}`" not in text and f'"{k}"' not in text)
+    assert not missing, f"docs/FORMATS.md does not describe {missing}"

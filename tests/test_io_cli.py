@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -543,3 +544,22 @@ def test_height_option_forms(tmp_path, scene, capsys):
                  "--out", str(out)]) == 0  # fmt: skip
     heights = {t["id"]: t["height"] for t in _result(out)["tracks"]}
     assert abs(heights[0] - 1.60) < 0.005
+
+
+def test_demo_writes_into_a_new_temporary_folder(tmp_path, monkeypatch, capsys):
+    """Without --out-dir the demo writes into a new temporary folder and says where, never the current one."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--length", "8", "--no-preview", "--quiet"]) == 0
+    assert list(tmp_path.iterdir()) == []
+    out = capsys.readouterr().out
+    where = next(line.split(" ", 2)[2] for line in out.splitlines() if line.startswith("wrote JSON "))
+    assert "wtrack_demo_" in where and Path(where).is_file()
+
+
+def test_kernel_cache_detection(tmp_path):
+    """The "compiling the kernels (first run only)" notice shows exactly when the cache lacks wtrack's kernels."""
+    from wtrack.pipeline import kernels_cached
+
+    assert not kernels_cached(tmp_path)
+    (tmp_path / "wp_wtrack.kernels.fk_0123").mkdir()
+    assert kernels_cached(tmp_path)
