@@ -6,7 +6,7 @@
     python -m benchmarks export [--persons 8] [--frames 3000]
     python -m benchmarks solve-kernels [--device cuda] [--slots 32,65536]
     python -m benchmarks speed [--device cuda] [--slots 1024,65536]    (also: python -m benchmarks)
-    python -m benchmarks soak [--frames 30000] [--persons 8]
+    python -m benchmarks soak [--frames 30000] [--persons 8] [--mode both|spool|memory]
     python -m benchmarks streaming [--persons 1,8]     (VMC and WebSocket cost per person, latency)
 
 Every figure printed names the device it ran on; the NumPy/PyTorch baseline runs in the same process.
@@ -56,6 +56,12 @@ def main(argv: list[str] | None = None) -> int:
     so.add_argument("--frames", type=int, default=30000)
     so.add_argument("--persons", default="8")
     so.add_argument("--device", default="cpu")
+    so.add_argument(
+        "--mode",
+        choices=["both", "spool", "memory"],
+        default="both",
+        help="the recording spooled to disk, in memory, or both (each in its own process)",
+    )
     e = sub.add_parser("export", help="seconds to export USD/BVH/JSON")
     e.add_argument("--persons", default="8")
     e.add_argument("--frames", type=int, default=3000)
@@ -80,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "soak":
         from .soak import bench_soak
 
-        bench_soak(args.frames, persons[0], args.device)
+        bench_soak(args.frames, persons[0], args.device, args.mode)
     elif args.what == "streaming":
         from .streaming import bench_streaming  # needs the live extra
 

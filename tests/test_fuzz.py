@@ -170,3 +170,85 @@ def test_special_files_are_refused_not_waited_on(scene, tmp_path, capsys, flag):
     rc, last = _run(args, capsys)
     _check(rc, last, fifo.name)
     assert rc == 2
+
+
+def _expect(rc: int, last: str, name: str, valid: bool | None) -> None:
+    """The oracle's verdict against the run: valid input → exit 0, invalid → exit 2 with a line naming the file."""
+    if valid is None:
+        _check(rc, last, name)
+    elif valid and rc != 0:
+        FAILURES.append(f"{name}: valid input refused: rc {rc}: {last[:200]}")
+    elif not valid and not (rc == 2 and last.startswith("wtrack: error: ") and name in last):
+        FAILURES.append(f"{name}: invalid input {'accepted' if rc == 0 else 'not cleanly refused'}: rc {rc}: "
+                        f"{last[:200]}")  # fmt: skip
+
+
+def test_fuzz_oracle_camera(scene, tmp_path, capsys):
+    """Mutated camera.json files scored by the documented contract: every valid one accepted, every invalid one
+    refused in one line naming the file."""
+    from .fuzz_inputs import NOT_JSON, camera_valid, parsed
+
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    good = scene.camera.to_dict()
+    texts = json_mutants(good, 2 * CASES, seed=14) + [json.dumps(good), json.dumps({**good, "note": "x"})]
+    for i, text in enumerate(texts):
+        p = tmp_path / f"cam{i}.json"
+        p.write_text(text)
+        doc = parsed(text)
+        rc, last = _run(["track", "--keypoints", str(kp), "--camera", str(p), "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _expect(rc, last, p.name, False if doc is NOT_JSON else camera_valid(doc))
+
+
+def test_fuzz_oracle_coco(tmp_path, capsys):
+    """Mutated COCO results scored by the documented contract."""
+    from wtrack.synth import make_scene as ms
+
+    from .fuzz_inputs import NOT_JSON, coco_valid, parsed
+
+    sc = ms([PersonSpec(1.7, (-1.0, 5.0), (1.0, 5.0))], 3, layout="coco17", noise_px=1.0, seed=1)
+    doc = [{"image_id": f, "category_id": 1, "score": 0.9,
+            "keypoints": np.concatenate([d.keypoints[0], d.confidence[0][:, None]], 1).ravel().round(2).tolist()}
+           for f, d in enumerate(sc.frames)]  # fmt: skip
+    for i, text in enumerate(json_mutants(doc, 2 * CASES, seed=12) + [json.dumps(doc)]):
+        p = tmp_path / f"coco{i}.json"
+        p.write_text(text)
+        d = parsed(text)
+        rc, last = _run(["track", "--keypoints", str(p), "--size", "1280x720", "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _expect(rc, last, p.name, False if d is NOT_JSON else coco_valid(d))
+
+
+def test_fuzz_oracle_openpose(scene, tmp_path, capsys):
+    """Mutated OpenPose frame files (one per folder) scored by the documented contract."""
+    from .fuzz_inputs import NOT_JSON, openpose_valid, parsed
+
+    for i, text in enumerate(json_mutants(_openpose_doc(scene.frames[1]), 2 * CASES, seed=11)):
+        d = tmp_path / f"op{i}"
+        d.mkdir()
+        for f, det in enumerate(scene.frames):
+            (d / f"clip_{f:012d}_keypoints.json").write_text(text if f == 1 else json.dumps(_openpose_doc(det)))
+        doc = parsed(text)
+        rc, last = _run(["track", "--keypoints", str(d), "--size", "1280x720", "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _expect(rc, last, d.name, False if doc is NOT_JSON else openpose_valid(doc))
+
+
+def test_fuzz_oracle_npz(scene, tmp_path, capsys):
+    """Mutated NPZ files scored by the documented contract."""
+    from .fuzz_inputs import npz_valid
+
+    base = tmp_path / "base.npz"
+    write_npz(base, scene.frames, fps=30.0)
+    arrays = dict(np.load(base, allow_pickle=False))
+    minimal = {k: v for k, v in arrays.items() if k not in ("fps", "frame_indices")}  # the optional ones left out
+    for i, m in enumerate(npz_mutants(arrays, 2 * CASES, seed=13) + [arrays, minimal]):
+        p = tmp_path / f"n{i}.npz"
+        if isinstance(m, bytes):
+            p.write_bytes(m)
+        else:
+            np.savez(p, **m)
+        rc, last = _run(["track", "--keypoints", str(p), "--size", "1280x720", "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _expect(rc, last, p.name, npz_valid(m))

@@ -71,6 +71,9 @@ class Camera:
                 if not math.isfinite(v) or not float(v).is_integer() or not 0 < v <= MAX_IMAGE_PX:
                     raise ValueError(f"camera: {name} must be a positive integer up to {MAX_IMAGE_PX:g}, got {v!r}")
                 setattr(self, name, int(v))
+        for name in ("dist", "R", "t"):
+            if getattr(self, name) is not None and not _all_numbers(getattr(self, name)):
+                raise ValueError(f"camera: {name} must hold numbers only, got {getattr(self, name)!r:.80}")
         if self.dist is not None:
             d = np.asarray(self.dist, dtype=np.float64).reshape(-1)
             if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
@@ -213,6 +216,16 @@ class Camera:
         if self.width is None or self.height is None:
             return np.ones(px.shape[:-1], dtype=bool)
         return (px[..., 0] >= 0) & (px[..., 0] < self.width) & (px[..., 1] >= 0) & (px[..., 1] < self.height)
+
+
+def _all_numbers(value) -> bool:
+    """Whether ``value`` (nested lists or an array) holds only real numbers — no booleans (JSON ``true`` would
+    otherwise pass as 1.0), strings or nulls."""
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind in "iuf"
+    if isinstance(value, (list, tuple)):
+        return all(_all_numbers(v) for v in value)
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:

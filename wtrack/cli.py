@@ -353,7 +353,7 @@ def cmd_track(args) -> int:
     streams = _streams(args, tracker, fps)
     try:
         summary, _ = run(tracker, frames, fps, outputs, total=total, progress=not args.quiet,
-                         offline=OfflineSettings() if args.offline else None, streams=streams)  # fmt: skip
+                         offline=OfflineSettings() if args.offline else None, streams=streams, spool=True)  # fmt: skip
     finally:
         if source is not None:
             source.close()

@@ -17,6 +17,7 @@ from .export import PreviewWriter, check_writable, to_bvh, to_gltf, to_json, to_
 from .export.common import OutputSet
 from .offline import ObservationLog, OfflineSettings, refine
 from .record import Recording
+from .spool import remove_stale_spools
 from .tracker import Tracker
 from .types import Detections
 
@@ -46,6 +47,13 @@ class Outputs:
         """Whether input frame number ``frame`` is in the selected range."""
         lo, hi = self.frames if self.frames is not None else (None, None)
         return (lo is None or frame >= lo) and (hi is None or frame < hi)
+
+    def folder(self) -> Path | None:
+        """Where the outputs go (the first file output's folder), None when there is no file output."""
+        for p in (self.json, self.usd, self.gltf, self.fbx, self.preview):
+            if p is not None:
+                return Path(p).resolve().parent
+        return Path(self.bvh).resolve() if self.bvh is not None else None
 
     def check(self) -> None:
         """Refuse unwritable outputs before any work is done."""
@@ -254,6 +262,7 @@ def run(
     on_frame=None,
     offline: OfflineSettings | None = None,
     streams: list | None = None,
+    spool: bool = False,
 ) -> tuple[Summary, Recording]:
     """Track every frame and write the outputs.
 
@@ -265,12 +274,18 @@ def run(
         streams: live outputs (:mod:`wtrack.live`), each with ``send(frame_index, states, camera, t_read)`` and
             ``close()``; fed every frame (the selected ids only) and closed at the end. ``t_read`` is when the frame
             was read, before detection.
+        spool: record to a temporary file beside the outputs instead of memory (flat memory on long runs; the
+            CLI does); the returned recording is then closed, its arrays gone.
     Returns:
         the summary and the recording. Ctrl-C or SIGTERM stops reading; what was tracked so far is still written,
         completely (signals during the writing wait for it); ``summary.signal`` tells which stopped the run.
     """
     outputs.check()
-    rec = Recording.for_tracker(tracker, fps)
+    folder = outputs.folder()
+    if spool and folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        remove_stale_spools(folder)  # a killed run's (SIGKILL) leftovers
+    rec = recorded = Recording.for_tracker(tracker, fps, spool=(folder or True) if spool else None)
     cam = tracker.camera
     preview = None
     if outputs.preview is not None:
@@ -366,6 +381,8 @@ def run(
         if preview is not None:
             preview.abort()
         raise
+    finally:
+        recorded.close()  # the spool file, if any (the offline refinement's recording is in memory)
     return summary, rec
 
 

@@ -17,32 +17,21 @@ def _r(a: np.ndarray, nd: int = 5) -> list:
     return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
 
 
-def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None) -> Path:
+def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None, chunk: int = 128) -> Path:
     """Write ``recording`` as wtrack.tracks/1 JSON (atomically). Returns the path.
 
     Per frame: ``index`` (the input's frame number) and ``persons`` with ``id``, ``status``, ``height`` [m],
     ``confidence``, ``joints_cam`` [m, camera frame], ``joints_world`` [m, Z up] when the camera has extrinsics,
     and ``keypoints_2d`` [px]. ``extra`` adds top-level fields (e.g. run statistics).
+
+    Written ``chunk`` frames at a time, straight to the file: memory does not grow with the recording's length
+    (with a spooled :class:`Recording`, nothing of it is held in memory either).
     """
     skel = recording.skeleton
     cam = recording.camera
-    by_frame: dict[int, list] = {i: [] for i in recording.frame_indices}
-    for t in recording.tracks.values():
-        joints, _ = recording.skeleton_pose(t)
-        height = round(recording.stature(t), 4)
-        for k, f in enumerate(t.frames):
-            person = {
-                "id": t.id,
-                "status": t.status[k],
-                "height": height,
-                "confidence": round(t.confidence[k], 4),
-                "joints_cam": _r(joints[k]),
-            }
-            if cam.has_extrinsics:
-                person["joints_world"] = _r(cam.cam_to_world(joints[k]))
-            person["keypoints_2d"] = _r(t.keypoints_2d[k], 2)
-            by_frame.setdefault(f, []).append(person)
-    doc = {
+    tracks = sorted(recording.tracks.values(), key=lambda t: t.id)
+    heights = {t.id: round(recording.stature(t), 4) for t in tracks}
+    head = {
         "format": FORMAT,
         "fps": recording.fps,
         "skeleton": skel.name,
@@ -52,16 +41,40 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
         "joint_parents": [int(p) for p in skel.joint_parent],
         "units": "metres; camera frame x right, y down, z forward; world frame Z up, floor z = 0",
         "camera": cam.to_dict(),
-        "tracks": [
-            {"id": t.id, "height": round(recording.stature(t), 4), "first": t.frames[0], "last": t.frames[-1]}
-            for t in sorted(recording.tracks.values(), key=lambda t: t.id)
-        ],
-        "frames": [{"index": i, "persons": sorted(by_frame[i], key=lambda p: p["id"])} for i in sorted(set(by_frame))],
+        "tracks": [{"id": t.id, "height": heights[t.id], "first": t.frames[0], "last": t.frames[-1]} for t in tracks],
     }
-    if extra:
-        doc.update(extra)
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(doc, separators=(",", ":")))
+    extra = dict(extra or {})
+    head.update({k: extra.pop(k) for k in list(extra) if k in head})  # overrides in place, the rest after frames
+    frames_of = {t.id: np.asarray(t.frames, dtype=np.int64) for t in tracks}
+    every = np.unique(np.concatenate([np.asarray(recording.frame_indices, dtype=np.int64)]
+                                     + list(frames_of.values())))  # fmt: skip
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        f.write(json.dumps(head, separators=(",", ":"))[:-1] + ',"frames":[')
+        for c in range(0, len(every), chunk):
+            block = every[c : c + chunk]
+            by_frame: dict[int, list] = {int(i): [] for i in block}
+            for t in tracks:
+                tf = frames_of[t.id]
+                a, b = np.searchsorted(tf, block[0], "left"), np.searchsorted(tf, block[-1], "right")
+                if a == b:
+                    continue
+                joints, _ = recording.skeleton_pose(t, slice(a, b))
+                kps = np.asarray(t.keypoints_2d[a:b])
+                world = cam.cam_to_world(joints) if cam.has_extrinsics else None
+                for k in range(b - a):
+                    person = {"id": t.id, "status": t.status[a + k], "height": heights[t.id],
+                              "confidence": round(float(t.confidence[a + k]), 4),
+                              "joints_cam": _r(joints[k])}  # fmt: skip
+                    if world is not None:
+                        person["joints_world"] = _r(world[k])
+                    person["keypoints_2d"] = _r(kps[k], 2)
+                    by_frame[int(tf[a + k])].append(person)
+            f.write(",".join(json.dumps({"index": i, "persons": by_frame[i]}, separators=(",", ":"))
+                             for i in by_frame) + ("," if c + chunk < len(every) else ""))  # fmt: skip
+        f.write("]")
+        for key, value in extra.items():
+            f.write("," + json.dumps(key) + ":" + json.dumps(value, separators=(",", ":")))
+        f.write("}")
     return Path(path)
 
 
