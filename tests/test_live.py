@@ -353,3 +353,21 @@ def test_missing_live_extra_is_one_line(monkeypatch):
     scene = _scene()
     with pytest.raises(ValueError, match=r"--serve needs the websockets package"):
         live.live_server(load_skeleton(), scene.camera, FPS, "127.0.0.1:0")
+
+
+def test_cli_serve_port_in_use_is_one_line(tmp_path, capsys):
+    """A port in use is reported before tracking starts: a one-line error naming the option, exit 2."""
+    from wtrack.cli import main
+    from wtrack.io.keypoints import write_npz
+
+    npz = write_npz(tmp_path / "kp.npz", _scene().frames, fps=FPS)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        rc = main(["track", "--keypoints", str(npz), "--size", "1280x720", "--serve", str(port), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("wtrack: error:")]
+    assert rc == 2 and len(errors) == 1 and f"--serve {port}" in errors[0] and "in use" in errors[0], err
+    assert errors[0] == err[-1] and "Traceback" not in "\n".join(err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kp.npz"]
