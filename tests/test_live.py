@@ -4,6 +4,7 @@ and the one-line errors."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
 import threading
@@ -20,6 +21,7 @@ from wtrack.pipeline import Outputs, run
 from wtrack.record import stage_transform
 from wtrack.synth import PersonSpec, make_scene
 from wtrack.tracker import Tracker
+from wtrack.types import TrackStatus
 
 FRAMES = 30
 FPS = 30.0
@@ -164,6 +166,17 @@ def test_vmc_slots_follow_the_tracks():
         first = sender.assign(states)
         assert [slot for slot, _ in first] == [0]  # one avatar: the second person waits
         assert sender.assign([s for s in states if s.id != first[0][1].id])[0][0] == 0  # the slot is freed
+        # A track that is lost for a while keeps its slot (its avatar holds still) and is not sent meanwhile.
+        sender.slots.clear()
+        both = VMCSender(tracker.skeleton, FPS, "127.0.0.1", _free_ports(2), people=2)
+        try:
+            both.assign(states)
+            kept = dict(both.slots)
+            lost = [dataclasses.replace(s, status=TrackStatus.LOST) if s.id == states[0].id else s for s in states]
+            sent = both.frame(lost, tracker.camera)
+            assert both.slots == kept and [k for k, *_ in sent] == [kept[states[1].id]]
+        finally:
+            both.close()
     finally:
         sender.close()
 

@@ -37,7 +37,7 @@ class Outputs:
     preview_style: str = "panel"
     """``panel`` (top and side views, legend and frame number beside the picture) or ``overlay`` (the picture)."""
     min_track_frames: int = 0
-    """Tracks fitted in fewer frames are left out of JSON, USD and BVH (see :meth:`Recording.for_export`)."""
+    """Tracks fitted in fewer frames are left out of every export (see :meth:`Recording.for_export`)."""
     ids: set[int] | None = None
     """Only these track ids in every output (the preview included); all when None."""
     frames: tuple[int | None, int | None] | None = None

@@ -231,7 +231,8 @@ class VMCSender:
 
     def frame(self, states: list[PersonState], camera) -> list[tuple[int, np.ndarray, np.ndarray, float]]:
         """Per slotted person: (slot, local rotations [B, 3, 3], hips position [3] m Unity axes, size m)."""
-        slotted = self.assign([s for s in states if s.status.value != "lost"])
+        # Slots follow every reported track (a briefly lost one keeps its avatar); only fitted frames are sent.
+        slotted = [(k, s) for k, s in self.assign(states) if s.status.value != "lost"]
         if not slotted:
             return []
         A, b = stage_transform(camera)
