@@ -217,3 +217,102 @@ def npz_valid(arrays) -> bool:
         if v.dtype.kind not in "iuf" or v.size != 1:
             return False
     return True
+
+
+# ---- OpenCV calibration YAML: structured mutants of a spec, rendered to FileStorage YAML, and their oracle.
+BAD_YAML_SCALARS = ["x", -1, 0, 1.5, 1e308, float("nan"), ""]
+
+
+def yaml_spec(camera) -> dict:
+    """The spec of a calibration file: scalars and (rows, cols, data) matrices by node name."""
+    c = camera
+    spec = {"image_width": int(c.width), "image_height": int(c.height),
+            "camera_matrix": [3, 3, [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0]],
+            "distortion_coefficients": [1, 5, [-0.1, 0.01, 0.0, 0.0, 0.0]]}  # fmt: skip
+    if c.R is not None:
+        spec["R"] = [3, 3, [float(v) for v in np.asarray(c.R).ravel()]]
+        spec["t"] = [3, 1, [float(v) for v in np.asarray(c.t).ravel()]]
+    return spec
+
+
+def _yaml_value(v) -> str:
+    if isinstance(v, float) and math.isnan(v):
+        return ".nan"
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def yaml_text(spec: dict) -> str:
+    out = ["%YAML:1.0", "---"]
+    for name, v in spec.items():
+        if isinstance(v, list):
+            rows, cols, data = v
+            out += [f"{name}: !!opencv-matrix", f"   rows: {rows}", f"   cols: {cols}", "   dt: d",
+                    "   data: [ " + ", ".join(_yaml_value(x) for x in data) + " ]"]  # fmt: skip
+        else:
+            out.append(f"{name}: {_yaml_value(v)}")
+    return "\n".join(out) + "\n"
+
+
+def yaml_mutants(spec: dict, count: int, seed: int) -> list[dict]:
+    """``count`` structured mutations of a spec: a scalar or matrix entry replaced, a node removed, the shape
+    changed, R or t alone, R not a rotation."""
+    rng = random.Random(seed)
+    out = []
+    for i in range(count):
+        m = copy.deepcopy(spec)
+        kind = i % 6
+        name = rng.choice(list(m))
+        if kind == 0:
+            del m[name]
+        elif kind == 1 and not isinstance(m[name], list):
+            m[name] = rng.choice(BAD_YAML_SCALARS)
+        elif kind in (1, 2) and isinstance(m[name], list):
+            data = m[name][2]
+            data[rng.randrange(len(data))] = rng.choice(BAD_YAML_SCALARS + [0.0, 2.0, 1e-9])
+        elif kind == 3 and isinstance(m[name], list):
+            m[name][rng.choice([0, 1])] += rng.choice([-1, 1])
+        elif kind == 4:
+            m.pop(rng.choice(["R", "t"]), None)
+        elif kind == 5 and "R" in m:
+            m["R"][2] = [2.0 * v for v in m["R"][2]]
+        out.append(m)
+    return out
+
+
+def _matrix(v, shapes) -> list | None:
+    """The data of a matrix entry when it is well formed (rows × cols finite numbers, a listed shape)."""
+    if not isinstance(v, list):
+        return None
+    rows, cols, data = v
+    if rows * cols != len(data) or (rows, cols) not in shapes:
+        return None
+    return data if all(_finite(x) for x in data) else None
+
+
+def yaml_valid(spec: dict) -> bool:
+    """OpenCV calibration: camera_matrix a 3×3 [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (fx, fy 1..1e7 px, cx, cy
+    within 1e5 px); image_width, image_height each absent or a positive integer up to 1e5 (as in camera.json);
+    distortion_coefficients absent or 4, 5, 8, 12, 14 finite numbers (1×n or n×1); R (a rotation, 3×3) and t
+    (3×1 or 1×3) together or neither."""
+    K = _matrix(spec.get("camera_matrix"), [(3, 3)])
+    if K is None or any(K[k] != 0 for k in (1, 3, 6, 7)) or K[8] != 1:
+        return False
+    doc = {"fx": K[0], "fy": K[4], "cx": K[2], "cy": K[5]}
+    for key, name in (("image_width", "width"), ("image_height", "height")):
+        if key in spec:
+            if not _number(spec[key]):
+                return False  # "" and "x" are strings in YAML
+            doc[name] = spec[key]
+    if "distortion_coefficients" in spec:
+        v = spec["distortion_coefficients"]
+        n = v[0] * v[1] if isinstance(v, list) else 0
+        d = _matrix(v, [(1, n), (n, 1)])
+        if d is None:
+            return False
+        doc["dist"] = d
+    if "R" in spec or "t" in spec:
+        R, t = _matrix(spec.get("R"), [(3, 3)]), _matrix(spec.get("t"), [(3, 1), (1, 3)])
+        if R is None or t is None:
+            return False
+        doc["R"], doc["t"] = [R[0:3], R[3:6], R[6:9]], t
+    return camera_valid(doc)

@@ -252,3 +252,18 @@ def test_fuzz_oracle_npz(scene, tmp_path, capsys):
         rc, last = _run(["track", "--keypoints", str(p), "--size", "1280x720", "--out", str(tmp_path / "o.json")],
                         capsys)  # fmt: skip
         _expect(rc, last, p.name, npz_valid(m))
+
+
+def test_fuzz_oracle_camera_yaml(scene, tmp_path, capsys):
+    """Structured mutants of an OpenCV calibration YAML scored by the documented contract."""
+    from .fuzz_inputs import yaml_mutants, yaml_spec, yaml_text, yaml_valid
+
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    spec = yaml_spec(scene.camera)
+    for i, m in enumerate(yaml_mutants(spec, 2 * CASES, seed=15) + [spec]):
+        p = tmp_path / f"cal{i}.yml"
+        p.write_text(yaml_text(m))
+        rc, last = _run(["track", "--keypoints", str(kp), "--camera", str(p), "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _expect(rc, last, p.name, yaml_valid(m))

@@ -29,6 +29,15 @@ def _load_opencv(p: Path) -> Camera:
         raise ValueError(f"{p}: not a readable OpenCV calibration file ({type(e).__name__})") from None
 
 
+def _scalar(node, p: Path, name: str) -> float | None:
+    """A number node's value, None when the node is absent; ValueError for anything else (a string, a list)."""
+    if node.empty() or node.isNone():
+        return None
+    if node.isInt() or node.isReal():
+        return node.real()
+    raise ValueError(f"{p}: '{name}' must be a number")
+
+
 def _read_opencv(p: Path) -> Camera:
     fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
     if not fs.isOpened():
@@ -42,8 +51,7 @@ def _read_opencv(p: Path) -> Camera:
         dist = fs.getNode("distortion_coefficients").mat()
         if dist is None:
             dist = fs.getNode("D").mat()
-        w = fs.getNode("image_width").real() or None
-        h = fs.getNode("image_height").real() or None
+        w, h = (_scalar(fs.getNode(name), p, name) for name in ("image_width", "image_height"))
         R = fs.getNode("R").mat()
         t = fs.getNode("t").mat()
         if t is None:
@@ -52,9 +60,14 @@ def _read_opencv(p: Path) -> Camera:
         fs.release()
     if (R is None) != (t is None):
         raise ValueError(f"{p}: give both 'R' and 't' (world→camera) or neither")
+    K = np.asarray(K, dtype=np.float64)
+    if not np.all(np.isfinite(K)) or np.any(K[[0, 1, 2, 2], [1, 0, 0, 1]] != 0) or K[2, 2] != 1:
+        raise ValueError(f"{p}: 'camera_matrix' must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (finite; no skew)")
     doc = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])}
-    if w and h:
-        doc["width"], doc["height"] = int(w), int(h)
+    if w is not None:
+        doc["width"] = w  # Camera checks that it is a positive integer
+    if h is not None:
+        doc["height"] = h
     if dist is not None:
         doc["dist"] = np.asarray(dist, dtype=np.float64).ravel().tolist()
     if R is not None and t is not None:
