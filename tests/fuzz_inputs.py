@@ -316,3 +316,78 @@ def yaml_valid(spec: dict) -> bool:
             return False
         doc["R"], doc["t"] = [R[0:3], R[3:6], R[6:9]], t
     return camera_valid(doc)
+
+
+# ---- skeleton files: structured mutants of the numeric and structural fields docs/SKELETON_FORMAT.md defines,
+# with their oracle (the contract: topological joints, one free root first, DOF types, non-negative finite lengths,
+# non-zero finite directions, axes a permutation of xyz, one [min <= max] finite or null limit per rotation, sizes
+# finite and positive with min <= default <= max).
+SKELETON_BAD = [None, "x", True, -1, 0, 0.05, 1e308, float("nan"), float("inf"), [], [0, 0, 0], [1, 0], [10, -10],
+                "ball", "hinge", "fixed", "free", "bogus", "xzy", "xxy"]  # fmt: skip
+ROTATIONS = {"free": 3, "ball": 3, "hinge": 1, "fixed": 0}
+
+
+def skeleton_mutants(doc: dict, count: int, seed: int) -> list[dict]:
+    """``count`` mutations of one field each: a joint's length, direction, dof, axes, one limit or its parent, or
+    the size's default, min or max. The pose prior is left out (it names DOFs a DOF-type change removes)."""
+    rng = random.Random(seed)
+    base = copy.deepcopy(doc)
+    base.pop("pose_prior", None)
+    out = []
+    for i in range(count):
+        m = copy.deepcopy(base)
+        field = ["length", "direction", "dof", "axes", "limit", "parent", "size"][i % 7]
+        if field == "size":
+            m["size"][rng.choice(["default", "min", "max"])] = rng.choice(SKELETON_BAD + [1.2, 2.5, 0.5])
+        else:
+            j = m["joints"][rng.randrange(len(m["joints"]))]
+            if field == "limit":
+                lims = j.get("limits_deg")
+                if lims:
+                    lims[rng.randrange(len(lims))] = rng.choice(SKELETON_BAD + [[-30, 30], None])
+            elif field == "parent":
+                names = [x["name"] for x in m["joints"]]
+                j["parent"] = rng.choice(names + [None, "nobody"])
+            else:
+                j[field] = rng.choice(SKELETON_BAD)
+        out.append(m)
+    return [base] + out
+
+
+def skeleton_valid(doc: dict) -> bool:
+    """The contract's verdict on the fields the mutants touch (the rest of the file is the shipped, valid one)."""
+    joints = doc["joints"]
+    seen = set()
+    for i, j in enumerate(joints):
+        dof = j.get("dof", "fixed")
+        if not isinstance(dof, str) or dof not in ROTATIONS or (i == 0) != (dof == "free"):
+            return False
+        p = j.get("parent")
+        if (i == 0) != (p is None) or (p is not None and (not isinstance(p, str) or p not in seen)):
+            return False
+        seen.add(j["name"])
+        if i > 0:
+            length, d = j.get("length"), j.get("direction")
+            if not (_finite(length) and length >= 0):
+                return False
+            if not (isinstance(d, list) and len(d) == 3 and all(_finite(x) for x in d)):
+                return False
+            if length > 0 and not any(x != 0 for x in d):
+                return False
+        if dof in ("free", "ball"):
+            axes = j.get("axes", "xyz")
+            if not (isinstance(axes, str) and sorted(axes) == ["x", "y", "z"]):
+                return False
+        lims = j.get("limits_deg", [None] * ROTATIONS[dof])
+        if not isinstance(lims, list) or len(lims) != ROTATIONS[dof]:
+            return False
+        for lim in lims:
+            if lim is not None and not (isinstance(lim, list) and len(lim) == 2 and all(_finite(x) for x in lim)
+                                        and lim[0] <= lim[1]):  # fmt: skip
+                return False
+    size = doc.get("size", {})
+    vals = {k: size[k] for k in ("default", "min", "max") if k in size}
+    if not all(_finite(v) and v > 0 for v in vals.values()):
+        return False
+    d = vals.get("default", 1.0)
+    return vals.get("min", 0.05 * d) <= d <= vals.get("max", 10.0 * d)

@@ -267,3 +267,20 @@ def test_fuzz_oracle_camera_yaml(scene, tmp_path, capsys):
         rc, last = _run(["track", "--keypoints", str(kp), "--camera", str(p), "--out", str(tmp_path / "o.json")],
                         capsys)  # fmt: skip
         _expect(rc, last, p.name, yaml_valid(m))
+
+
+def test_fuzz_oracle_skeleton(scene, tmp_path, capsys):
+    """Structured mutants of the shipped human skeleton (one field each) scored by the documented contract."""
+    from importlib import resources
+
+    from .fuzz_inputs import skeleton_mutants, skeleton_valid
+
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    doc = json.loads((resources.files("wtrack") / "data" / "skeletons" / "human26.json").read_text())
+    for i, m in enumerate(skeleton_mutants(doc, 2 * CASES, seed=16)):
+        p = tmp_path / f"sk{i}.json"
+        p.write_text(json.dumps(m))
+        rc, last = _run(["track", "--keypoints", str(kp), "--skeleton", str(p), "--out", str(tmp_path / "o.json")],
+                        capsys)  # fmt: skip
+        _expect(rc, last, p.name, skeleton_valid(m))

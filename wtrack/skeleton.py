@@ -13,6 +13,7 @@ file, metres once personalised; limits in degrees in the file, radians in memory
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -286,7 +287,14 @@ def _fail(path: str, where: str, problem: str) -> ValueError:
     return ValueError(f"{path}: {where}: {problem}")
 
 
+def _real(v) -> bool:
+    """A finite real number — not a boolean (JSON ``true`` is no length), a string or null."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def _vec3(path: str, where: str, value, what: str) -> np.ndarray:
+    if not (isinstance(value, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+        raise _fail(path, where, f"{what} must be 3 numbers, got {value!r:.60}")
     try:
         v = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -334,7 +342,7 @@ def _tracking(section, path: str) -> dict:
     for key in ("w_pose", "w_smooth"):
         if key in section:
             v = section[key]
-            if not isinstance(v, (int, float)) or not v >= 0:
+            if not _real(v) or not v >= 0:
                 raise _fail(path, f"tracking.{key}", f"must be a number >= 0, got {v!r}")
             out[key] = float(v)
     return out
@@ -417,8 +425,8 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
             if "length" not in j or "direction" not in j:
                 raise _fail(path, where, "needs 'direction' and 'length' (fraction of size)")
             length = j["length"]
-            if not isinstance(length, (int, float)) or not np.isfinite(length):
-                raise _fail(path, where, f"length must be a number, got {length!r}")
+            if not _real(length):
+                raise _fail(path, where, f"length must be a finite number, got {length!r:.40}")
             if length < 0:
                 raise _fail(path, where, f"negative length {length}")
             d = _vec3(path, where, j["direction"], "direction")
@@ -455,8 +463,8 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
                 lim = limits[r]
                 r += 1
                 if lim is not None:
-                    if not (isinstance(lim, list) and len(lim) == 2 and all(isinstance(v, (int, float)) for v in lim)):
-                        raise _fail(path, where, f"a limit must be [min, max] in degrees or null, got {lim!r}")
+                    if not (isinstance(lim, list) and len(lim) == 2 and all(_real(v) for v in lim)):
+                        raise _fail(path, where, f"a limit must be [min, max] finite degrees or null, got {lim!r:.60}")
                     if lim[0] > lim[1]:
                         raise _fail(path, where, f"limit min {lim[0]} > max {lim[1]} on axis {label}")
                     lo, hi = np.deg2rad(lim[0]), np.deg2rad(lim[1])
@@ -477,7 +485,7 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
             raise _fail(path, "scale_groups", f"each group needs a 'name', got {g!r}")
         where = f"scale group '{g['name']}'"
         rng = g.get("range", 0.15)
-        if not isinstance(rng, (int, float)) or not 0 <= rng < 1:
+        if not _real(rng) or not 0 <= rng < 1:
             raise _fail(path, where, f"range must be a fraction in [0, 1), got {rng!r}")
         d = len(dof_joint)
         for jn in g.get("joints", []):
@@ -530,9 +538,16 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
                 raise _fail(path, f"init.{key}", f"'{s}' is not a joint or site of this skeleton")
 
     size = doc.get("size", {})
+    if not isinstance(size, dict):
+        raise _fail(path, "size", "must be an object {name, default, min, max}")
+    for key in ("default", "min", "max"):
+        if key in size and not (_real(size[key]) and size[key] > 0):
+            raise _fail(path, f"size.{key}", f"must be a finite number > 0 [m], got {size[key]!r:.40}")
     size_default = float(size.get("default", 1.0))
-    if not size_default > 0:
-        raise _fail(path, "size.default", f"must be > 0, got {size_default}")
+    size_min = float(size.get("min", 0.05 * size_default))
+    size_max = float(size.get("max", 10.0 * size_default))
+    if not size_min <= size_default <= size_max:
+        raise _fail(path, "size", f"needs min <= default <= max, got {size_min:g}, {size_default:g}, {size_max:g}")
     return Skeleton(
         name=str(doc.get("name", Path(path).stem)),
         path=path,
@@ -555,8 +570,8 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
         layouts={k: list(v) for k, v in layouts.items()},
         size_name=str(size.get("name", "size")),
         size_default=size_default,
-        size_min=float(size.get("min", 0.05 * size_default)),
-        size_max=float(size.get("max", 10.0 * size_default)),
+        size_min=size_min,
+        size_max=size_max,
         init=init,
         sources=doc.get("sources", {}),
         tracking=_tracking(doc.get("tracking", {}), path),
