@@ -284,3 +284,40 @@ def test_fuzz_oracle_skeleton(scene, tmp_path, capsys):
         rc, last = _run(["track", "--keypoints", str(kp), "--skeleton", str(p), "--out", str(tmp_path / "o.json")],
                         capsys)  # fmt: skip
         _expect(rc, last, p.name, skeleton_valid(m))
+
+
+@pytest.mark.parametrize("args", [["--fps", "25"], ["--fov", "75"], ["--size", "640x480"], ["--height", "1.8"],
+                                  ["--height", "0:1.6"], ["--max-frames", "2"], ["--min-track-frames", "0"],
+                                  ["--ids", "0"], ["--frames", "1:"], ["--set", "max_age=3"],
+                                  ["--preview-style", "overlay"]])  # fmt: skip
+def test_fuzz_cli_valid_options_are_accepted(scene, tmp_path, capsys, args):
+    """Valid option values run (exit 0): the option checks refuse only what is wrong."""
+    kp = tmp_path / "kp.npz"
+    write_npz(kp, scene.frames, fps=30.0)
+    rc, last = _run(["track", "--keypoints", str(kp), "--out", str(tmp_path / "o.json"), *args], capsys)
+    assert rc == 0, (args, last)
+
+
+def test_fuzz_truncated_videos_and_models(tmp_path, capsys):
+    """Truncated videos and pose models: a clean exit (0 with the frames that decode, or 2 naming the file)."""
+    import cv2
+
+    from .onnx_models import yolo_pose_model
+
+    model = yolo_pose_model(tmp_path / "pose.onnx", [(32, 32, 30, 0.9)])
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (64, 64))
+    for k in range(12):
+        w.write(np.full((64, 64, 3), 10 * k, np.uint8))
+    w.release()
+    raw_video, raw_model = video.read_bytes(), model.read_bytes()
+    for i, cut in enumerate(np.linspace(0, len(raw_video) - 1, 12).astype(int)):
+        p = tmp_path / f"cut{i}.avi"
+        p.write_bytes(raw_video[:cut])
+        rc, last = _run(["track", str(p), "--model", str(model), "--out", str(tmp_path / f"v{i}.json")], capsys)
+        _check(rc, last, p.name)
+    for i, cut in enumerate(np.linspace(0, len(raw_model) - 1, 12).astype(int)):
+        p = tmp_path / f"cut{i}.onnx"
+        p.write_bytes(raw_model[:cut])
+        rc, last = _run(["track", str(video), "--model", str(p), "--out", str(tmp_path / f"m{i}.json")], capsys)
+        _check(rc, last, p.name)
