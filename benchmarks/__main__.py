@@ -8,6 +8,7 @@
     python -m benchmarks speed [--device cuda] [--slots 1024,65536]    (also: python -m benchmarks)
     python -m benchmarks soak [--frames 30000] [--persons 8] [--mode both|spool|memory]
     python -m benchmarks streaming [--persons 1,8]     (VMC and WebSocket cost per person, latency)
+    python -m benchmarks video [--video V] [--model M.onnx] [--frames N]   (decode/detect/track pipelined vs not)
 
 Every figure printed names the device it ran on; the NumPy/PyTorch baseline runs in the same process.
 """
@@ -68,6 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     st = sub.add_parser("streaming", help="live output's cost per frame and person (VMC, WebSocket), and latency")
     st.add_argument("--persons", default="1,8")
     st.add_argument("--frames", type=int, default=90)
+    vi = sub.add_parser("video", help="end-to-end video: the stages pipelined against one after the other")
+    vi.add_argument("--video")
+    vi.add_argument("--model")
+    vi.add_argument("--frames", type=int)
+    vi.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
     if args.what is None:
         args = parser.parse_args(["speed"] + (argv or []))
@@ -91,6 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         from .streaming import bench_streaming  # needs the live extra
 
         bench_streaming(persons, args.frames)
+    elif args.what == "video":
+        from .video import bench_video
+
+        bench_video(args.video, args.model, args.frames, args.device)
     elif args.what == "export":
         from .export import bench_export  # needs usd-core, which a bare GPU machine may lack
 

@@ -563,3 +563,47 @@ def test_kernel_cache_detection(tmp_path):
     assert not kernels_cached(tmp_path)
     (tmp_path / "wp_wtrack.kernels.fk_0123").mkdir()
     assert kernels_cached(tmp_path)
+
+
+def test_pipelined_stages_give_the_sequential_result(tmp_path):
+    """--pipeline (decode and detect in threads) tracks the same frames to the same result as one stage after the
+    other, and the summary says each stage's share."""
+    model = yolo_pose_model(tmp_path / "y.onnx", [(32, 32, 30, 0.9), (90, 40, 30, 0.8)])
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (128, 96))
+    for k in range(15):
+        w.write(np.full((96, 128, 3), 8 * k, np.uint8))
+    w.release()
+    docs = []
+    for extra in ([], ["--pipeline"]):
+        out = tmp_path / f"r{len(docs)}.json"
+        assert main(["track", str(video), "--model", str(model), "--fov", "60", "--out", str(out), "--quiet",
+                     *extra]) == 0  # fmt: skip
+        docs.append(_result(out))
+    assert [f["index"] for f in docs[0]["frames"]] == [f["index"] for f in docs[1]["frames"]] == list(range(15))
+    for a, b in zip(docs[0]["frames"], docs[1]["frames"], strict=True):
+        np.testing.assert_allclose([p["joints_cam"] for p in a["persons"]], [p["joints_cam"] for p in b["persons"]],
+                                   atol=1e-6)  # fmt: skip
+
+
+def test_pipelined_stage_errors_reach_the_caller(tmp_path):
+    """An error in the detection thread is raised in the caller's thread, and the threads stop."""
+    import threading
+
+    from wtrack.io.stages import pipelined
+
+    class Source:
+        def __iter__(self):
+            return iter((i, np.zeros((8, 8, 3), np.uint8)) for i in range(100))
+
+    def detector(img, index):
+        if index == 3:
+            raise ValueError("frame 3: broken")
+        return index
+
+    got = []
+    with pytest.raises(ValueError, match="frame 3: broken"):
+        for det, *_ in pipelined(Source(), detector):
+            got.append(det)
+    assert got == [0, 1, 2]
+    assert not [t for t in threading.enumerate() if t.name in ("wtrack-decode", "wtrack-detect")]

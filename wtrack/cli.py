@@ -335,15 +335,10 @@ def cmd_track(args) -> int:
         if args.max_frames:
             total = min(total, args.max_frames) if total else args.max_frames
 
-        def frames_from_source():
-            for i, img in source:
-                if args.max_frames and i >= args.max_frames:
-                    break
-                t = time.perf_counter()
-                det = detector(img, index=i)
-                yield det, img, (time.perf_counter() - t) * 1e3
+        from .io.stages import pipelined, sequential
 
-        frames = frames_from_source()
+        # Pipelined stages pay only with cores to spare: on 2 cores detection already uses both (0.96x there).
+        frames = (pipelined if args.pipeline else sequential)(source, detector, args.max_frames)
         images = True
     camera = _camera(args, size)
     camera, cfg = _self_calibration(args, camera, cfg, layout, seq if args.keypoints else None)
@@ -654,6 +649,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     t.add_argument("--layout", metavar="NAME", help="keypoint layout of the input (read from the input)")
     t.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
+    t.add_argument("--pipeline", action="store_true",
+                   help="video input: decode and detect ahead in threads while fitting (for machines with cores to "
+                   "spare; slower on 2 cores, where detection already uses both)")  # fmt: skip
     t.add_argument(
         "--offline",
         action="store_true",

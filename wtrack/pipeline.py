@@ -94,6 +94,12 @@ class Summary:
     """Tracks in the exports (after the minimum track length), None before they are written."""
     offline_ms: float | None = None
     """Offline refinement time per frame [ms] (None when the run was online)."""
+    decode_ms: float | None = None
+    """Frame decoding [ms per frame, median] when the input was decoded here (video, images, webcam)."""
+    output_ms: float = 0.0
+    """Recording, preview and live outputs [ms per frame, median]."""
+    fps: float | None = None
+    """End-to-end frames per second of the tracking loop (frame in → outputs written), None before the first."""
 
     def lines(self) -> list[str]:
         out = [
@@ -106,6 +112,12 @@ class Summary:
         if self.detect_ms is not None:
             out.append(f"detection: {self.detect_ms:.1f} ms per frame")
         out.append(f"fitting: {self.fit_ms:.2f} ms per frame")
+        if self.fps is not None:
+            parts = [f"decode {self.decode_ms:.1f}"] if self.decode_ms is not None else []
+            parts += [f"detection {self.detect_ms:.1f}"] if self.detect_ms is not None else []
+            parts += [f"fitting {self.fit_ms:.1f}", f"outputs {self.output_ms:.1f}"]
+            overlap = "; decode and detection run beside fitting" if self.decode_ms is not None else ""
+            out.append(f"end to end: {self.fps:.1f} frames/s (ms per frame: {', '.join(parts)}{overlap})")
         if self.offline_ms is not None:
             out.append(f"offline refinement: {self.offline_ms:.2f} ms per frame")
         out += [f"wrote {w}" for w in self.written]
@@ -267,7 +279,7 @@ def run(
     """Track every frame and write the outputs.
 
     Args:
-        frames: yields (detections with ``index``, the BGR image or None, detection ms or None).
+        frames: yields (detections with ``index``, the BGR image or None, detection ms or None[, decode ms]).
         on_frame: optional callback(detections, states) per frame (the demo scores itself with it).
         offline: refine every track over the whole sequence before exporting (:mod:`wtrack.offline`); the
             preview, written while tracking, shows the online fit.
@@ -292,7 +304,7 @@ def run(
         size = outputs.preview_size or (cam.width or 1280, cam.height or 720)
         preview = PreviewWriter(outputs.preview, rec, size, outputs.preview_style)
     summary = Summary()
-    det_ms, fit_ms = [], []
+    det_ms, fit_ms, dec_ms, out_ms = [], [], [], []
     if progress and not kernels_cached():
         print("wtrack: compiling the kernels (first run only; about a minute on a small CPU)...", file=sys.stderr)
     bar = Progress(total, enabled=progress)
@@ -303,11 +315,16 @@ def run(
     try:
         try:
             with StopSignals() as stop:
-                for n, (det, image, d_ms) in enumerate(_frames(frames)):
+                t_loop = time.perf_counter()
+                for n, item in enumerate(_frames(frames)):
+                    det, image, d_ms = item[:3]
+                    if len(item) > 3 and item[3] is not None:
+                        dec_ms.append(item[3])
                     t_read = time.time() - (d_ms or 0.0) / 1e3
                     t = time.perf_counter()
                     states = tracker.update(det)
-                    fit_ms.append((time.perf_counter() - t) * 1e3)
+                    t_fit = time.perf_counter()
+                    fit_ms.append((t_fit - t) * 1e3)
                     if d_ms is not None:
                         det_ms.append(d_ms)
                     index = det.index if det.index is not None else n
@@ -326,6 +343,8 @@ def run(
                         on_frame(det, states)
                     ids.update(s.id for s in states)
                     summary.max_persons = max(summary.max_persons, sum(s.status.value != "lost" for s in states))
+                    out_ms.append((time.perf_counter() - t_fit) * 1e3)
+                    summary.fps = (n + 1) / max(time.perf_counter() - t_loop, 1e-9)
                     bar.update(n + 1, len(states))
         except KeyboardInterrupt as e:
             summary.interrupted = True
@@ -339,6 +358,8 @@ def run(
             rec.camera = tracker.camera  # the final self-calibration, if any, for every frame (a still camera)
             summary.fit_ms = float(np.median(fit_ms)) if fit_ms else 0.0
             summary.detect_ms = float(np.median(det_ms)) if det_ms else None
+            summary.decode_ms = float(np.median(dec_ms)) if dec_ms else None
+            summary.output_ms = float(np.median(out_ms)) if out_ms else 0.0
             if preview is not None:
                 preview.close()
                 summary.written.append(f"preview {outputs.preview}")
