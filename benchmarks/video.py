@@ -7,6 +7,7 @@ from ../shared)
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from wtrack import Camera, Tracker, TrackerConfig
@@ -27,8 +28,10 @@ def bench_video(video: str | None = None, model: str | None = None, frames: int 
     video, model = Path(video or VIDEO), Path(model or MODEL)
     if not video.is_file() or not model.is_file():
         raise SystemExit(f"benchmarks video: needs {video} and {model} (the project's ../shared)")
-    detector = PoseDetector(str(model), device=device)
-    print(f"# video: {video.name}, {model.name}, tracking on {device_name(device)}, best of {repeat}")
+    detector = PoseDetector(str(model), device="cpu")  # onnxruntime's CPU provider; the tracker on ``device``
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"# video: {video.name}, {model.name} on the CPU ({cores} cores), tracking on {device_name(device)}, "
+          f"best of {repeat}")
     rows = {}
     for _ in range(repeat):
         for name, make in (("sequential", sequential), ("pipelined", pipelined)):
