@@ -30,8 +30,10 @@ def bench_video(video: str | None = None, model: str | None = None, frames: int 
         raise SystemExit(f"benchmarks video: needs {video} and {model} (the project's ../shared)")
     detector = PoseDetector(str(model), device="cpu")  # onnxruntime's CPU provider; the tracker on ``device``
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(f"# video: {video.name}, {model.name} on the CPU ({cores} cores), tracking on {device_name(device)}, "
-          f"best of {repeat}")
+    print(
+        f"# video: {video.name}, {model.name} on the CPU ({cores} cores), tracking on {device_name(device)}, "
+        f"best of {repeat}"
+    )
     rows = {}
     for _ in range(repeat):
         for name, make in (("sequential", sequential), ("pipelined", pipelined)):

@@ -266,3 +266,43 @@ def test_view_serves_until_sigterm_and_cleans_up(result, tmp_path):
         proc.kill()
     left = {n for n in set(os.listdir(tempfile.gettempdir())) - before if n.startswith("wtrack_view_")}
     assert not left, left
+
+
+def test_viewer_reads_wtracks_glb_like_its_json(tmp_path, capsys):
+    """A GLB written by --gltf gives the viewer the same skeletons as the result JSON (within 1 mm), the same
+    frames and the camera; a GLB wtrack did not write is refused in one line."""
+    pytest.importorskip("pygltflib")
+    from wtrack.export import to_gltf, to_json
+    from wtrack.record import Recording
+
+    # One recording written both ways.
+    people = [
+        PersonSpec(1.70, (-1.6, 4.5), (-0.2, 4.5), motion="walk"),
+        PersonSpec(1.80, (1.5, 5.5), (0.2, 5.2), motion="walk", phase=1.0),
+    ]
+    scene = make_scene(people, 30, layout="body25", fps=30.0, noise_px=1.0, seed=3)
+    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    rec = Recording.for_tracker(tracker, 30.0)
+    for det in scene.frames:
+        rec.add(det.index, tracker.update(det))
+    shown = rec.for_export()
+    to_json(shown, tmp_path / "r.json")
+    to_gltf(shown, tmp_path / "r.glb")
+    a, b = load_scene(tmp_path / "r.json"), load_scene(tmp_path / "r.glb")
+    assert [t["id"] for t in a["tracks"]] == [t["id"] for t in b["tracks"]] and a["frames"] == b["frames"]
+    for ta, tb in zip(a["tracks"], b["tracks"], strict=True):
+        assert ta["frames"] == tb["frames"]
+        for ja, jb, lost in zip(ta["joints"], tb["joints"], ta["lost"], strict=True):
+            if not lost:
+                np.testing.assert_allclose(ja, jb, atol=1e-3)
+    np.testing.assert_allclose(b["camera"]["centre"], a["camera"]["centre"], atol=1e-3)
+    np.testing.assert_allclose(b["camera"]["corners"], a["camera"]["corners"], atol=2e-3)
+    assert main(["view", str(tmp_path / "r.glb"), "--html", str(tmp_path / "g.html")]) == 0
+    import pygltflib
+
+    foreign = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0"))
+    foreign.save_binary(str(tmp_path / "other.glb"))
+    capsys.readouterr()
+    assert main(["view", str(tmp_path / "other.glb"), "--html", str(tmp_path / "o.html")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "other.glb" in err and "not a GLB written by wtrack" in err

@@ -695,7 +695,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=cmd_track)
 
     v = sub.add_parser("view", help="show a result JSON in the 3D web viewer (a local page, or one HTML file)")
-    v.add_argument("result", help="a wtrack.tracks/1 result JSON (wtrack track --out)")
+    v.add_argument("result", help="a wtrack.tracks/1 result JSON (wtrack track --out) or wtrack's GLB (--gltf)")
     v.add_argument("--video", metavar="VIDEO", help="the source video, shown in a corner in step with the timeline")
     v.add_argument("--html", metavar="out.html", help="write one self-contained HTML file instead of serving")
     v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1, this machine only)")

@@ -12,6 +12,9 @@ as (x, y, z) → (x, z, −y). Per track:
   that is 0 where the track is not shown: before its first and after its last frame, while lost (extrapolated)
   and while dormant — glTF has no visibility, so the skeleton collapses to a point and vanishes.
 
+The asset's ``extras`` hold the timeline and the skeleton (``wtrack_fps``, ``wtrack_first_frame``,
+``wtrack_skeleton``, ``wtrack_joint_names``, ``wtrack_joint_parents``): ``wtrack view`` reads such files back.
+
 A ``Camera`` node carries the tracker's camera (perspective, vertical field of view and aspect ratio from the
 intrinsics; principal-point offsets have no place in glTF and are dropped). Written with pygltflib.
 """
@@ -132,7 +135,11 @@ def to_gltf(recording: Recording, path: str | Path, *, camera: bool = True) -> P
     orient = bone_orientations(skel)
     first = recording.frame_range[0]
     G = GLTF_FROM_WORLD
-    gl = g.GLTF2(asset=g.Asset(version="2.0", generator="wtrack"), scene=0)
+    # The timeline in the asset's extras, so that wtrack (the viewer) can map key times back to input frames.
+    gl = g.GLTF2(asset=g.Asset(version="2.0", generator="wtrack", extras={
+        "wtrack_fps": recording.fps, "wtrack_first_frame": int(first), "wtrack_skeleton": skel.name,
+        "wtrack_joint_names": list(skel.joint_names), "wtrack_joint_parents": [int(p) for p in skel.joint_parent]}),
+        scene=0)  # fmt: skip
     gl.scenes.append(g.Scene(name="wtrack", nodes=[]))
     buf = _Buffer(gl)
     roots = gl.scenes[0].nodes
@@ -234,3 +241,74 @@ def _camera(gl, recording: Recording) -> int:
                            translation=(GLTF_FROM_WORLD @ b).tolist(),
                            extras={"wtrack_image_size": [int(width), int(height)]}))  # fmt: skip
     return len(gl.nodes) - 1
+
+
+def read_gltf_tracks(path: str | Path) -> dict:
+    """A GLB written by :func:`to_gltf`, read back as world joint positions (the export world, Z up).
+
+    Returns a dict: ``fps``, ``first_frame``, ``joint_names``, ``joint_parents``, ``camera`` (``centre`` [3] and
+    ``rotation`` [3, 3] camera→world, OpenCV axes, ``yfov``, ``aspect``, ``image_size``) and ``tracks``: per id
+    ``frames`` [F], ``joints`` [F, J, 3] m and ``shown`` [F] bool (the visibility keys), ``height``.
+
+    Raises:
+        ValueError: naming the file when it is not a GLB, or not one wtrack wrote.
+    """
+    import pygltflib as g
+
+    p = Path(path)
+    try:
+        gl = g.GLTF2().load_binary(str(p))
+        blob = gl.binary_blob()
+    except Exception as e:  # noqa: BLE001 (pygltflib raises many kinds on a broken file)
+        raise ValueError(f"{p}: not a readable GLB file ({type(e).__name__})") from None
+    extras = (gl.asset.extras or {}) if gl.asset else {}
+    if not {"wtrack_fps", "wtrack_first_frame", "wtrack_joint_names"} <= set(extras) or blob is None:
+        raise ValueError(f"{p}: not a GLB written by wtrack (the viewer reads wtrack's own glTF; use its result JSON)")
+
+    def accessor(index: int) -> np.ndarray:
+        acc = gl.accessors[index]
+        view = gl.bufferViews[acc.bufferView]
+        width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc.type]
+        start = view.byteOffset + (acc.byteOffset or 0)
+        return np.frombuffer(blob, np.float32, acc.count * width, start).reshape(acc.count, width).astype(np.float64)
+
+    fps, first = float(extras["wtrack_fps"]), int(extras["wtrack_first_frame"])
+    names = list(extras["wtrack_joint_names"])
+    parents = np.asarray(extras["wtrack_joint_parents"], dtype=np.int64)
+    by_name = {n.name: i for i, n in enumerate(gl.nodes)}
+    to_world = GLTF_FROM_WORLD.T
+    tracks = {}
+    for anim in gl.animations:
+        tid = int(anim.name.split("_", 1)[1])
+        keys = {}
+        for ch in anim.channels:
+            s = anim.samplers[ch.sampler]
+            keys[(ch.target.node, ch.target.path)] = (accessor(s.input).ravel(), accessor(s.output))
+        nodes = [by_name[f"{tid}:{n}"] for n in names]
+        times, _ = keys[(nodes[0], "rotation")]
+        F, J = len(times), len(names)
+        rot = np.empty((F, J, 3, 3))
+        pos = np.empty((F, J, 3))
+        for j, node in enumerate(nodes):
+            local_r = Rotation.from_quat(keys[(node, "rotation")][1]).as_matrix()
+            if j == 0:
+                rot[:, 0], pos[:, 0] = local_r, keys[(node, "translation")][1]
+            else:
+                t = np.asarray(gl.nodes[node].translation, dtype=np.float64)
+                rot[:, j] = rot[:, parents[j]] @ local_r
+                pos[:, j] = pos[:, parents[j]] + rot[:, parents[j]] @ t
+        vt, vv = keys[(nodes[0], "scale")]
+        shown = vv[np.searchsorted(vt, times + 1e-6, side="right") - 1, 0] > 0.5
+        group = gl.nodes[by_name[f"Person_{tid}"]]
+        tracks[tid] = {"frames": np.round(times * fps).astype(np.int64) + first, "joints": pos @ to_world.T,
+                       "shown": shown, "height": (group.extras or {}).get("wtrack_height_m")}  # fmt: skip
+    cam = None
+    if "Camera" in by_name:
+        node = gl.nodes[by_name["Camera"]]
+        persp = gl.cameras[node.camera].perspective
+        rot_gl = Rotation.from_quat(node.rotation).as_matrix()
+        cam = {"centre": to_world @ np.asarray(node.translation),
+               "rotation": to_world @ rot_gl @ np.diag([1.0, -1, -1]), "yfov": persp.yfov,
+               "aspect": persp.aspectRatio, "image_size": (node.extras or {}).get("wtrack_image_size")}  # fmt: skip
+    return {"fps": fps, "first_frame": first, "joint_names": names, "joint_parents": parents.tolist(),
+            "camera": cam, "tracks": tracks}  # fmt: skip

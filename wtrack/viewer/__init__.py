@@ -119,11 +119,49 @@ def scene_from_result(doc: dict, source: str = "result", title: str | None = Non
 
 
 def load_scene(path: str | Path) -> dict:
-    """The scene of a result JSON file (see :func:`scene_from_result`); ValueError naming the file on bad input."""
+    """The scene of a result JSON file (:func:`scene_from_result`) or of a GLB wtrack wrote (:func:`scene_from_glb`);
+    ValueError naming the file on bad input."""
     p = Path(path)
+    if p.suffix.lower() == ".glb":
+        return scene_from_glb(p)
     if p.suffix.lower() != ".json":
-        raise ValueError(f"{p}: the viewer reads wtrack result JSON (.json); USD and BVH are not read")
+        raise ValueError(f"{p}: the viewer reads wtrack result JSON (.json) or wtrack's GLB (.glb); USD and BVH are "
+                         "not read")  # fmt: skip
     return scene_from_result(read_json(p), str(p), title=p.name)
+
+
+def scene_from_glb(path: str | Path) -> dict:
+    """The viewer's scene of a GLB written by ``wtrack track --gltf`` (its joints evaluated node by node)."""
+    from ..export.gltf import read_gltf_tracks
+
+    p = Path(path)
+    doc = read_gltf_tracks(p)
+    tracks, everything = [], []
+    for tid in sorted(doc["tracks"]):
+        t = doc["tracks"][tid]
+        everything.append(t["joints"].reshape(-1, 3))
+        tracks.append({"id": tid, "colour": track_colour(tid), "height": t["height"],
+                       "frames": t["frames"].tolist(), "joints": [_r(j.reshape(-1), 4) for j in t["joints"]],
+                       "lost": [0 if s else 1 for s in t["shown"]]})  # fmt: skip
+    pts = np.concatenate(everything) if everything else np.zeros((1, 3))
+    target = np.median(pts, axis=0)
+    floor_z = float(np.percentile(pts[:, 2], 2))
+    floor_z = 0.0 if abs(floor_z) < 0.15 else floor_z  # a calibrated world has its floor at z = 0
+    reach = float(np.max(np.linalg.norm(pts[:, :2] - target[:2], axis=1)))
+    scene = {"title": p.name, "fps": doc["fps"], "joint_names": doc["joint_names"],
+             "joint_parents": doc["joint_parents"], "target": _r(target),
+             "frames": sorted({f for t in tracks for f in t["frames"]}), "tracks": tracks,
+             "floor": {"z": round(floor_z, 4), "centre": _r(target[:2]), "size": max(4.0, 2.0 * math.ceil(reach + 1))},
+             "camera": None}  # fmt: skip
+    cam = doc["camera"]
+    if cam is not None:
+        depth = float(np.clip(0.12 * np.linalg.norm(target - cam["centre"]), 0.25, 1.5))
+        ty = math.tan(cam["yfov"] / 2)
+        tx = ty * cam["aspect"]
+        corners = [_r(cam["rotation"] @ (np.array([u * tx, v * ty, 1.0]) * depth) + cam["centre"])
+                   for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1))]  # fmt: skip
+        scene["camera"] = {"centre": _r(cam["centre"]), "corners": corners}
+    return scene
 
 
 def page_html(scene: dict | None, *, video: str | None = None) -> str:
