@@ -126,3 +126,40 @@ def test_ctrl_c_while_streaming_shuts_down_cleanly(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "live viewer:" in out and "VMC:" in out, (out, err)
     assert received == 5 and 0 < len(json.loads((tmp_path / "r.json").read_text())["frames"]) < 1500
+
+
+@pytest.mark.parametrize("export", ["to_json", "to_usd", "to_gltf", "to_bvh"])
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_inside_each_export_finishes_every_output(tmp_path, monkeypatch, export, signum):
+    """SIGINT or SIGTERM arriving inside one particular export (JSON, USD, glTF, BVH) waits for the whole set:
+    every output complete and valid, no temporary file, and the run reports the signal."""
+    import wtrack.pipeline as pipeline
+    from wtrack import Tracker, TrackerConfig
+
+    people = [PersonSpec(1.7, (-2.0, 5.0), (2.0, 5.5)), PersonSpec(1.8, (2.0, 6.0), (-2.0, 6.0), phase=1.0)]
+    scene = make_scene(people, 30, layout="body25", noise_px=1.0)
+    real = getattr(pipeline, export)
+
+    def interrupted(*args, **kw):
+        os.kill(os.getpid(), signum)  # mid-export: deferred until the set is written
+        time.sleep(0.02)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(pipeline, export, interrupted)
+    out = tmp_path / "out"
+    outputs = pipeline.Outputs(json=out / "r.json", usd=out / "r.usda", gltf=out / "r.glb", bvh=out / "bvh")
+    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    summary, _ = pipeline.run(tracker, ((d, None, None) for d in scene.frames), 30.0, outputs, progress=False,
+                              spool=True)  # fmt: skip
+    assert summary.interrupted and summary.signal == signum
+    assert len(json.loads((out / "r.json").read_text())["frames"]) == 30
+    from pxr import Usd
+
+    assert Usd.Stage.Open(str(out / "r.usda")).GetPrimAtPath("/World/Person_0")
+    assert (out / "r.glb").read_bytes()[:4] == b"glTF"
+    assert sorted(p.name for p in (out / "bvh").iterdir()) == ["index.json", "person_0.bvh", "person_1.bvh"]
+    for p in (out / "bvh").glob("*.bvh"):  # a whole BVH: as many motion rows as it announces
+        head, motion = p.read_text().split("MOTION\n")
+        lines = motion.strip().splitlines()
+        assert head.startswith("HIERARCHY") and int(lines[0].split()[1]) == len(lines) - 2
+    assert not [p for p in out.rglob("*") if p.name.startswith(".")]
