@@ -189,9 +189,15 @@ function setPosition(i) {
   draw();
 }
 
-$('slider').addEventListener('input', (e) => {
+function pause() {
   state.playing = false;
   $('play').textContent = '▶';
+  const video = $('video');
+  if (video) video.pause();
+}
+
+$('slider').addEventListener('input', (e) => {
+  pause();
   setPosition(Number(e.target.value));
 });
 $('play').addEventListener('click', () => {
@@ -217,10 +223,7 @@ function tick(now) {
     const steps = Math.floor(carry);
     if (steps > 0) {
       carry -= steps;
-      if (state.position + steps >= state.frames.length) {
-        state.playing = false;
-        $('play').textContent = '▶';
-      }
+      if (state.position + steps >= state.frames.length) pause();
       setPosition(state.position + steps);
     }
   }
