@@ -11,19 +11,13 @@ def _init_warp_quietly() -> None:
     NVIDIA CUDA driver" line (expected there, and printed on every run). With a driver, nothing is hidden."""
     import ctypes.util
     import os
-    import sys
+
+    from .files import quiet_fd
 
     if ctypes.util.find_library("cuda") is not None or not hasattr(os, "dup"):
         return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            _wp.init()
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
+    with quiet_fd(2):
+        _wp.init()
 
 
 _init_warp_quietly()

@@ -403,8 +403,7 @@ def _streams(args, tracker, fps: float) -> list:
 def _stream_lines(streams: list) -> list[str]:
     out = []
     for s in streams:
-        kind = "VMC" if hasattr(s, "slots") else "live viewer"
-        unit = "person-frames" if kind == "VMC" else "messages"
+        kind, unit = s.label, s.unit
         lat = f", latency {statistics.median(s.latency_ms):.1f} ms median" if len(s.latency_ms) else ""
         out.append(f"{kind}: {s.sent} {unit} sent, {s.dropped} dropped{lat}")
     return out

@@ -3,7 +3,25 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
+from contextlib import contextmanager
 from pathlib import Path
+
+
+@contextmanager
+def quiet_fd(fd: int = 2):
+    """File descriptor ``fd`` (2: stderr, 1: stdout) sent to /dev/null for the block: for what native code (Warp's
+    driver probe, OpenCV, Blender) prints directly, bypassing Python's streams."""
+    (sys.stdout if fd == 1 else sys.stderr).flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+            yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
 
 
 def load_json(path: str | Path, what: str = "JSON") -> object:

@@ -10,23 +10,6 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
-@contextmanager
-def quiet_fd(fd: int = 2):
-    """File descriptor ``fd`` (2: stderr, 1: stdout) sent to /dev/null for the block: for what native code (OpenCV,
-    Blender) prints directly, bypassing Python's streams."""
-    import sys
-
-    (sys.stdout if fd == 1 else sys.stderr).flush()
-    saved = os.dup(fd)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), fd)
-            yield
-    finally:
-        os.dup2(saved, fd)
-        os.close(saved)
-
-
 class OutputError(ValueError):
     """An output path that cannot be written."""
 

@@ -11,8 +11,9 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
+from ..files import quiet_fd
 from ..record import Recording
-from .common import atomic_path, quiet_fd
+from .common import atomic_path
 from .usd import to_usd
 
 NEEDS_BPY = (

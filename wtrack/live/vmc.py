@@ -214,6 +214,9 @@ class VMCSender:
         self._target = tuple(self.address[4][2:])  # IPv6 flow info and scope after (host, port)
         self._offsets: dict[float, np.ndarray] = {}  # size -> local rest offsets
 
+    label, unit = "VMC", "person-frames"
+    """How the end-of-run summary names this output and what ``sent`` counts."""
+
     def assign(self, states: list[PersonState]) -> list[tuple[int, PersonState]]:
         """(slot, state) of the reported people that hold a slot; slots of tracks no longer reported are freed."""
         present = {s.id for s in states}

@@ -76,6 +76,9 @@ class LiveServer:
             err = self._error
             raise (bind_error(host, port, err, "--serve") if isinstance(err, OSError) else err)
 
+    label, unit = "live viewer", "messages"
+    """How the end-of-run summary names this output and what ``sent`` counts."""
+
     @property
     def url(self) -> str:
         return f"http://{self.host}:{self.port}/"

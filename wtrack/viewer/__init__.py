@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import Camera
-from ..export.common import quiet_fd
 from ..export.json_io import read_json
 from ..export.preview import PALETTE  # the preview's colours, so an id looks the same in both
+from ..files import quiet_fd
 from ..record import stage_transform
 
 STATIC = Path(__file__).parent / "static"
@@ -45,21 +45,29 @@ def scene_geometry(camera: Camera, points: np.ndarray) -> dict:
     pts = pts[np.isfinite(pts).all(axis=1)]
     if len(pts) == 0:
         pts = (A @ np.array([0.0, 0.0, 4.0]) + b)[None]  # nobody yet: 4 m in front of the camera
-    target = np.median(pts, axis=0)
-    centre = b
-    # Frustum: the image corners at a depth that reads well beside the people.
-    depth = float(np.clip(0.12 * np.linalg.norm(target - centre), 0.25, 1.5))
     w = camera.width or 2 * camera.cx
     h = camera.height or 2 * camera.cy
-    corners = []
-    for u, v in ((0, 0), (w, 0), (w, h), (0, h)):
-        ray = np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0]) * depth
-        corners.append(_r(A @ ray + b))
-    floor_z = 0.0 if camera.has_extrinsics else float(np.percentile(pts[:, 2], 2))
-    reach = float(np.max(np.linalg.norm(pts[:, :2] - target[:2], axis=1))) if len(pts) else 1.0
+    rays = [A @ np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
+            for u, v in ((0, 0), (w, 0), (w, h), (0, h))]  # fmt: skip
+    return _layout(pts, b, rays, 0.0 if camera.has_extrinsics else None)
+
+
+def _layout(pts: np.ndarray, centre: np.ndarray | None, rays, floor_z: float | None) -> dict:
+    """Floor grid, frustum and view target around world points ``pts`` [N, 3] (m): ``rays`` are the image corners'
+    directions [4][3] at unit depth from the camera ``centre`` (None: no camera); ``floor_z`` None puts the floor
+    at the lowest joints."""
+    target = np.median(pts, axis=0)
+    camera = None
+    if centre is not None:
+        # The image corners at a depth that reads well beside the people.
+        depth = float(np.clip(0.12 * np.linalg.norm(target - centre), 0.25, 1.5))
+        camera = {"centre": _r(centre), "corners": [_r(np.asarray(r) * depth + centre) for r in rays]}
+    if floor_z is None:
+        floor_z = float(np.percentile(pts[:, 2], 2))
+    reach = float(np.max(np.linalg.norm(pts[:, :2] - target[:2], axis=1)))
     size = max(4.0, 2.0 * math.ceil(reach + 1.0))
     return {
-        "camera": {"centre": _r(centre), "corners": corners},
+        "camera": camera,
         "floor": {"z": round(floor_z, 4), "centre": _r(target[:2]), "size": size},
         "target": _r(target),
     }
@@ -144,23 +152,18 @@ def scene_from_glb(path: str | Path) -> dict:
                        "frames": t["frames"].tolist(), "joints": [_r(j.reshape(-1), 4) for j in t["joints"]],
                        "lost": [0 if s else 1 for s in t["shown"]]})  # fmt: skip
     pts = np.concatenate(everything) if everything else np.zeros((1, 3))
-    target = np.median(pts, axis=0)
     floor_z = float(np.percentile(pts[:, 2], 2))
     floor_z = 0.0 if abs(floor_z) < 0.15 else floor_z  # a calibrated world has its floor at z = 0
-    reach = float(np.max(np.linalg.norm(pts[:, :2] - target[:2], axis=1)))
-    scene = {"title": p.name, "fps": doc["fps"], "joint_names": doc["joint_names"],
-             "joint_parents": doc["joint_parents"], "target": _r(target),
-             "frames": sorted({f for t in tracks for f in t["frames"]}), "tracks": tracks,
-             "floor": {"z": round(floor_z, 4), "centre": _r(target[:2]), "size": max(4.0, 2.0 * math.ceil(reach + 1))},
-             "camera": None}  # fmt: skip
     cam = doc["camera"]
+    rays = None
     if cam is not None:
-        depth = float(np.clip(0.12 * np.linalg.norm(target - cam["centre"]), 0.25, 1.5))
         ty = math.tan(cam["yfov"] / 2)
         tx = ty * cam["aspect"]
-        corners = [_r(cam["rotation"] @ (np.array([u * tx, v * ty, 1.0]) * depth) + cam["centre"])
-                   for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1))]  # fmt: skip
-        scene["camera"] = {"centre": _r(cam["centre"]), "corners": corners}
+        rays = [cam["rotation"] @ np.array([u * tx, v * ty, 1.0]) for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    scene = {"title": p.name, "fps": doc["fps"], "joint_names": doc["joint_names"],
+             "joint_parents": doc["joint_parents"], "frames": sorted({f for t in tracks for f in t["frames"]}),
+             "tracks": tracks}  # fmt: skip
+    scene.update(_layout(pts, None if cam is None else cam["centre"], rays, floor_z))
     return scene
 
 
