@@ -208,6 +208,35 @@ def _scene_return(shared, frames):
     )
 
 
+def _scene_hide(shared, frames):
+    """A slow walker passing 9 m away behind a person standing 3.6 m from the camera (who sways the same way):
+    undetected while mostly hidden, partly occluded before and after."""
+    ps = [_static(_clip(shared, "cmu_bvh11_subject131/scaled_131_02.bvh"), 3.6, 0.3, -1.6),
+          _lateral(_clip(shared, WALKS[2]), -1, 9.0, 1.65, frames)]  # fmt: skip
+    # A camera below head height (as a phone held at the chest): a nearer person can hide a farther one's head.
+    return ps, scene_camera(1.2, 4.0)
+
+
+def _scene_leave(shared, frames):
+    """A walker leaving the view on the right and, 3 s later, walking back in from there (one person, two
+    placements), beside a person standing."""
+    clip = _clip(shared, WALKS[0])  # 195 frames, 1.24 m/s
+    out = _lateral(clip, 1, 5.0, 2.0, clip.frames)  # x = 2.0 m at clip frame 97: out of view by about frame 130
+    out.stop = 140
+    back = _lateral(clip, -1, 5.0, -0.2, clip.frames, start=215)  # from x ≈ 3.8 m (out of view), walking left
+    back.person = 0
+    return [out, back, _static(_clip(shared, "cmu_bvh11_subject131/scaled_131_02.bvh"), 7.5, -1.5, -1.6)], (
+        scene_camera(1.6, 8.0))  # fmt: skip
+
+
+def _scene_samedepth(shared, frames):
+    """Two people crossing in opposite directions at nearly the same depth (6.0 and 6.4 m): one hides the other
+    for a moment and their projected sizes are alike."""
+    ps = [_lateral(_clip(shared, WALKS[0]), 1, 6.0, 0.2, frames),
+          _lateral(_clip(shared, WALKS[1]), -1, 6.4, -0.2, frames)]  # fmt: skip
+    return ps, scene_camera(1.6, 8.0)
+
+
 def _scene_squat(shared, frames):
     """Squats and bending over (CMU 13_29, held out of the prior) beside a sit-down and stand-up (14_31)."""
     ps = [_static(_held_out_clip(shared, "13_29"), 4.5, -0.9, 0.4, loop=False),
@@ -243,6 +272,9 @@ SCENES = {
     "athletic": SceneSpec(
         "athletic", "kick, jump, raised-leg dance, dribble and shot (held-out CMU)", 240, _scene_athletic
     ),  # fmt: skip
+    "hide": SceneSpec("hide", "a walker hidden on and off for 5 s behind a nearer person", 240, _scene_hide),
+    "leave": SceneSpec("leave", "a walker leaving the view and walking back in 3 s later", 330, _scene_leave),
+    "samedepth": SceneSpec("samedepth", "two people crossing at nearly the same depth", 240, _scene_samedepth),
 }
 
 

@@ -19,8 +19,16 @@ from ..synth import append_frame
 from ..types import Detections
 from .mocap import MocapClip
 
-NOISE_LEVELS = {"low": 0.004, "realistic": 0.012}
-"""Keypoint noise σ as a fraction of the person's pixel height (torso keypoints; wrists/ankles ×2)."""
+NOISE_LEVELS = {"low": 0.004, "realistic": 0.012, "heavy": 0.025}
+"""Keypoint noise σ as a fraction of the person's pixel height (torso keypoints; wrists/ankles ×2). Dropouts, limb
+swaps and false candidates grow in proportion; ``heavy`` also scales every confidence by ``HEAVY_CONFIDENCE`` (a
+detector whose keypoint scores average 0.4-0.45, as a small model on hard footage gives)."""
+
+HEAVY_CONFIDENCE = 0.65
+
+HIDDEN_FRACTION = 0.8
+"""A person with at least this fraction of their in-image keypoints inside nearer people's boxes is not detected at
+all (a real detector misses someone mostly hidden) and does not count as fully visible."""
 
 # Per-site noise multipliers (wrists and ankles are the hardest for 2D detectors).
 SITE_NOISE = {"l_wrist": 2.0, "r_wrist": 2.0, "l_ankle": 1.6, "r_ankle": 1.6, "l_elbow": 1.5, "r_elbow": 1.5,
@@ -34,7 +42,9 @@ class Placement:
     """One clip in a scene: rotated by ``yaw`` [rad] about world Z, moved by ``shift`` [m], starting at scene frame
     ``start`` from clip frame ``clip_start`` (``loop`` plays a short clip back and forth). Clips recorded together
     (the salsa couple) get the same yaw and shift. ``hidden``: scene frames [a, b) in which the person is not
-    detected at all (behind a wall, or out of view) and not scored."""
+    detected at all (behind a wall, or out of view) and not scored. ``stop``: the scene frame from which the
+    placement is gone. ``person``: the truth id (default: the placement's index), so that two placements can be one
+    person (who walks out of view and comes back later)."""
 
     clip: MocapClip
     yaw: float = 0.0
@@ -43,9 +53,13 @@ class Placement:
     clip_start: int = 0
     loop: bool = False
     hidden: tuple[int, int] | None = None
+    stop: int | None = None
+    person: int | None = None
 
     def clip_frame(self, f: int) -> int | None:
         """The clip frame shown at scene frame ``f``, None before the start or past the clip's end."""
+        if self.stop is not None and f >= self.stop:
+            return None
         k = f - self.start + self.clip_start
         if self.loop and self.clip.frames > 1 and f >= self.start:
             # Back and forth (a palindrome), not from the end back to the start: a wrap-around would teleport the
@@ -70,6 +84,7 @@ class NoiseModel:
         swap: probability per person-frame that a left/right limb pair is swapped.
         false_positive: expected false candidates per frame.
         occlusion: keypoints inside a nearer person's box are missing with this probability (else noisier).
+        confidence_scale: every keypoint confidence is multiplied by this (a detector's own score scale).
     """
 
     level: float = NOISE_LEVELS["realistic"]
@@ -77,6 +92,7 @@ class NoiseModel:
     swap: float = 0.01
     false_positive: float = 0.05
     occlusion: float = 0.5
+    confidence_scale: float = 1.0
 
     @classmethod
     def named(cls, name: str) -> NoiseModel:
@@ -85,7 +101,8 @@ class NoiseModel:
         if name not in NOISE_LEVELS:
             raise ValueError(f"unknown noise level '{name}' (known: none, {', '.join(NOISE_LEVELS)})")
         scale = NOISE_LEVELS[name] / NOISE_LEVELS["realistic"]
-        return cls(NOISE_LEVELS[name], 0.03 * scale, 0.01 * scale, 0.05 * scale, 0.5)
+        conf = HEAVY_CONFIDENCE if name == "heavy" else 1.0
+        return cls(NOISE_LEVELS[name], 0.03 * scale, 0.01 * scale, 0.05 * scale, 0.5, conf)
 
 
 @dataclass
@@ -141,12 +158,13 @@ def render(
     limb_pairs = _left_right_pairs(kp_names)
     arm = [(a, b) for a, b in limb_pairs if any(k in kp_names[a] for k in ("shoulder", "elbow", "wrist"))]
     leg = [(a, b) for a, b in limb_pairs if any(k in kp_names[a] for k in ("hip", "knee", "ankle", "toe", "heel"))]
+    person = [i if p.person is None else p.person for i, p in enumerate(placements)]
     scene = MocapScene(
-        name, camera, layout, placements[0].clip.fps, {i: p.clip.stature for i, p in enumerate(placements)}
+        name, camera, layout, placements[0].clip.fps, {person[i]: p.clip.stature for i, p in enumerate(placements)}
     )
     for f in range(frames):
         people = []
-        for pid, pl in enumerate(placements):
+        for pid, pl in zip(person, placements, strict=True):
             k = pl.clip_frame(f)
             if k is None:
                 continue
@@ -172,20 +190,24 @@ def render(
             if not inside.any():
                 boxes.append(None)
                 continue
+            vis = px[inside]
+            lo, hi = vis.min(0), vis.max(0)
+            pad = 0.1 * (hi - lo)
+            occluded = np.zeros(K, bool)
+            for b in boxes:
+                if b is not None:
+                    occluded |= np.all((px > b[0]) & (px < b[1]), axis=1)
+            boxes.append((lo + pad, hi - pad))
             truth[pid] = j_c
+            if (occluded & inside).sum() >= HIDDEN_FRACTION * inside.sum():
+                continue  # mostly hidden behind nearer people: not detected
             if inside.all():
                 full.add(pid)
-            vis = px[inside]
             h_px = max(float(vis[:, 1].max() - vis[:, 1].min()), 1.0)
             sigma = noise.level * h_px * mult
             err = rng.normal(0.0, 1.0, (K, 2)) * sigma[:, None]
             conf = np.clip(0.95 - 8.0 * np.linalg.norm(err, axis=1) / h_px + rng.normal(0, 0.05, K), 0.05, 1.0)
-            occluded = np.zeros(K, bool)
-            for b in boxes:
-                if b is None:
-                    continue
-                lo, hi = b
-                occluded |= np.all((px > lo) & (px < hi), axis=1)
+            conf = conf * noise.confidence_scale
             obs = px + err
             drop = rng.random(K) < noise.dropout
             occ_drop = occluded & (rng.random(K) < noise.occlusion)
@@ -197,9 +219,6 @@ def render(
                 for a, b in pairs:
                     obs[[a, b]] = obs[[b, a]]
                     conf[[a, b]] = conf[[b, a]]
-            lo, hi = vis.min(0), vis.max(0)
-            pad = 0.1 * (hi - lo)
-            boxes.append((lo + pad, hi - pad))
             kps.append(np.where(np.isfinite(obs), obs, 0.0))
             confs.append(conf)
             ids.append(pid)
@@ -212,7 +231,7 @@ def render(
                 gconf = np.clip(confs[src] * rng.uniform(0.2, 0.6), 0, 1)
             else:
                 ghost = rng.uniform([0, 0], [camera.width, camera.height], (K, 2))
-                gconf = rng.uniform(0.05, 0.4, K)
+                gconf = rng.uniform(0.05, 0.4, K) * noise.confidence_scale
             kps.append(ghost)
             confs.append(np.where(camera.in_image(ghost), gconf, 0.0))
             ids.append(-1)
