@@ -27,6 +27,8 @@ class Detections:
         score: optional per-candidate score in [0, 1], shape [N]; the mean keypoint confidence when absent.
         size: optional per-candidate object size [m] (a human's height) given by the caller, shape [N].
         index: the input's frame number (0-based), carried to the output.
+        appearance: optional per-candidate appearance descriptors, shape [N, F] (:func:`wtrack.appearance.describe`:
+            colour histograms of torso and legs), used by association and re-identification when present.
     """
 
     keypoints: np.ndarray
@@ -35,6 +37,7 @@ class Detections:
     score: np.ndarray | None = None
     size: np.ndarray | None = None
     index: int | None = None
+    appearance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         kp = np.asarray(self.keypoints, dtype=np.float64)
@@ -55,6 +58,11 @@ class Detections:
                 if v.shape != (kp.shape[0],):
                     raise ValueError(f"{name} must have shape [{kp.shape[0]}], got {v.shape}")
                 setattr(self, name, v)
+        if self.appearance is not None:
+            a = np.asarray(self.appearance, dtype=np.float64)
+            if a.ndim != 2 or a.shape[0] != kp.shape[0]:
+                raise ValueError(f"appearance must have shape [{kp.shape[0]}, F], got {a.shape}")
+            self.appearance = a
 
     @classmethod
     def from_array(cls, array: np.ndarray, layout: str = "coco17", **kw) -> Detections:

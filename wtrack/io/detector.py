@@ -18,7 +18,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..appearance import describe
 from ..types import Detections
+
+COCO17_NAMES = ["nose", "l_eye", "r_eye", "l_ear", "r_ear", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow",
+                "l_wrist", "r_wrist", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle", "r_ankle"]  # fmt: skip
+"""The COCO-17 keypoint names, in the models' order."""
 
 
 @dataclass
@@ -29,11 +34,14 @@ class DetectorConfig:
         score_threshold: minimum person score kept.
         nms_iou: IoU above which a lower-scoring box is suppressed.
         max_persons: at most this many persons per frame (highest scores).
+        appearance: compute each person's appearance descriptor (colour histograms of torso and legs,
+            :mod:`wtrack.appearance`; about 0.1 ms per person) for association and re-identification.
     """
 
     score_threshold: float = 0.25
     nms_iou: float = 0.5
     max_persons: int = 64
+    appearance: bool = True
 
 
 def letterbox(image: np.ndarray, size: tuple[int, int], pad: int = 114) -> tuple[np.ndarray, float, tuple[int, int]]:
@@ -167,4 +175,5 @@ class PoseDetector:
         x, s, off = self.preprocess(image)
         outputs = self.session.run(None, {self.input_name: x})
         xy, conf, score = self.decode(outputs, s, off)
-        return Detections(xy, conf, self.layout, score=score, index=index)
+        app = describe(image, xy, conf, COCO17_NAMES) if self.config.appearance else None
+        return Detections(xy, conf, self.layout, score=score, index=index, appearance=app)
