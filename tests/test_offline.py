@@ -106,3 +106,28 @@ def test_refinement_in_small_chunks_is_the_same_and_a_late_log_lines_up():
         for s in frame:
             if s.detection >= 0:
                 assert np.nanmedian(s.residuals) < 10.0, (f, np.nanmedian(s.residuals))  # fitted to its own frame
+
+
+def test_a_re_identified_track_is_refined_piece_by_piece():
+    """A walker hidden for 1.5 s and re-identified under the same id: refinement treats the frames before and after
+    the gap as two pieces (no motion term across the gap, each with the geometry it had), so it improves both — the
+    acceleration term across 45 missing frames would pull the poses at the gap's ends toward each other."""
+    from wtrack import Detections
+
+    scene = make_scene([PersonSpec(1.75, (-1.5, 5.0), (1.5, 5.0), motion="walk")], 100, layout="body25",
+                       noise_px=3.0, seed=4)  # fmt: skip
+    hidden = range(30, 75)
+    frames = [Detections(d.keypoints[:0], d.confidence[:0], d.layout, index=f) if f in hidden else d
+              for f, d in enumerate(scene.frames)]  # fmt: skip
+    tr = Tracker(scene.camera, TrackerConfig(), layout=scene.layout)
+    tr.observation_log = ObservationLog()
+    online = [tr.update(det) for det in frames]
+    assert {s.id for f in online for s in f} == {0}  # one id before and after
+    refined = refine(tr, online, tr.observation_log)
+    rel_on, acc_on = _errors(scene, online)
+    rel_off, acc_off = _errors(scene, refined)
+    assert rel_off[0] < rel_on[0] and acc_off[0] < 0.6 * acc_on[0], (rel_on, rel_off, acc_on, acc_off)
+    # Each piece is refined against its own frames: the frame before the gap stays close to its online fit.
+    before = [f for f in range(len(online)) if online[f] and f < 30][-1]
+    step = np.linalg.norm(refined[before][0].joints_cam[0] - online[before][0].joints_cam[0])
+    assert step < 0.1, step

@@ -42,14 +42,31 @@ class _TrackGeometry:
 @dataclass
 class ObservationLog:
     """What the tracker fitted each frame, kept for :func:`refine`: per (track id, frame index) the observed
-    keypoints [px] (undistorted) [K, 2], their confidences [K] and σ [px]; per track its latest geometry."""
+    keypoints [px] (undistorted) [K, 2], their confidences [K] and σ [px]; per track its geometry (size, offsets,
+    rest-pose base) as (first frame, geometry) versions, a new one whenever it changes (a size refined, a track
+    re-identified from another slot)."""
 
     obs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
-    geometry: dict[int, _TrackGeometry] = field(default_factory=dict)
+    geometry: dict[int, list[tuple[int, _TrackGeometry]]] = field(default_factory=dict)
 
     def add(self, frame: int, track_id: int, obs: np.ndarray, w: np.ndarray, sigma: float, geometry) -> None:
         self.obs[(int(track_id), int(frame))] = (obs.astype(np.float32), w.astype(np.float32), float(sigma))
-        self.geometry[int(track_id)] = _TrackGeometry(*geometry)
+        g = _TrackGeometry(*geometry)
+        versions = self.geometry.setdefault(int(track_id), [])
+        last = versions[-1][1] if versions else None
+        if last is None or last.size != g.size or not (np.array_equal(last.base, g.base)
+                                                        and np.array_equal(last.bone, g.bone)):  # fmt: skip
+            versions.append((int(frame), g))
+
+    def geometry_at(self, track_id: int, frame: int) -> _TrackGeometry:
+        """The track's geometry in force at ``frame`` (the tracker's frame count)."""
+        versions = self.geometry[int(track_id)]
+        g = versions[0][1]
+        for start, v in versions:
+            if start > frame:
+                break
+            g = v
+        return g
 
 
 @dataclass
@@ -113,26 +130,33 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             tracks.setdefault(st.id, []).append((fi, k))
     # states[i] is the tracker's frame (tracker.frame − len(states) + i): the log is keyed by the tracker's count.
     offset = int(tracker.frame) - len(states)
-    rows = []  # (track id, [(index into states, position in states[index])])
-    for tid, seq in tracks.items():
-        seen = [i for i, (fi, k) in enumerate(seq) if (tid, fi + offset) in log.obs]
-        if len(seen) < 3 or tid not in log.geometry:
+    # A track whose reported frames break (dormant, then re-identified) is refined piece by piece, each piece with
+    # the geometry it had: the motion term must not bridge the gap, and a track re-identified from another slot
+    # comes back with that slot's size and rest pose.
+    rows = []  # (track id, [(index into states, position in states[index])], geometry)
+    for tid, whole in tracks.items():
+        if tid not in log.geometry:
             continue
-        seq = seq[seen[0] : seen[-1] + 1]
-        rows.append((tid, seq))
+        cuts = [0] + [i for i in range(1, len(whole)) if whole[i][0] != whole[i - 1][0] + 1] + [len(whole)]
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            seq = whole[a:b]
+            seen = [i for i, (fi, k) in enumerate(seq) if (tid, fi + offset) in log.obs]
+            if len(seen) < 3:
+                continue
+            seq = seq[seen[0] : seen[-1] + 1]
+            rows.append((tid, seq, log.geometry_at(tid, seq[-1][0] + offset)))
     if not rows:
         return states
     # One flat batch: slot = (track, frame). theta holds every slot's pose, updated colour by colour.
-    slot_track = np.concatenate([np.full(len(seq), i) for i, (_, seq) in enumerate(rows)])
-    slot_t = np.concatenate([np.arange(len(seq)) for _, seq in rows])
-    first = np.cumsum([0] + [len(seq) for _, seq in rows])[:-1]
+    slot_track = np.concatenate([np.full(len(seq), i) for i, (_, seq, _) in enumerate(rows)])
+    slot_t = np.concatenate([np.arange(len(seq)) for _, seq, _ in rows])
+    first = np.cumsum([0] + [len(seq) for _, seq, _ in rows])[:-1]
     N, D, K = len(slot_track), skel.dof_count, tracker.K
     theta = np.zeros((N, D))
     obs, w, sigma = np.zeros((N, K, 2)), np.zeros((N, K)), np.full(N, 10.0)
     bone = np.zeros((N, skel.joint_count, 3))
     kpoff, kp_floor, base = np.zeros((N, K, 3)), np.zeros((N, K)), np.zeros((N, 4))
-    for i, (tid, seq) in enumerate(rows):
-        g = log.geometry[tid]
+    for i, (tid, seq, g) in enumerate(rows):
         sl = slice(first[i], first[i] + len(seq))
         theta[sl] = [states[fi][k].dof for fi, k in seq]
         for j, (fi, _) in enumerate(seq):
@@ -187,7 +211,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             active = (slot_t % 3) == colour
             c = np.zeros(N)
             m = theta.copy()
-            for i, (_, seq) in enumerate(rows):
+            for i, (_, seq, _) in enumerate(rows):
                 sl = np.arange(first[i], first[i] + len(seq))
                 t = slot_t[sl][active[sl]]
                 ci, mi = _acceleration_targets(theta[sl], t)
@@ -204,8 +228,8 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
     joints, kp = np.zeros((N, skel.joint_count, 3)), np.zeros((N, K, 2))
     run(np.arange(N), None, None)
     out_states = [list(fs) for fs in states]
-    for i, (tid, seq) in enumerate(rows):
-        size = log.geometry[tid].size
+    for i, (_, seq, g) in enumerate(rows):
+        size = g.size
         for j, (fi, k) in enumerate(seq):
             n = first[i] + j
             old = out_states[fi][k]
