@@ -411,7 +411,9 @@ def test_exports_show_tracked_frames_only(tracked, tmp_path):
     rec = _with_gaps(tracked[0]).for_export(min_track_frames=10)
     assert set(rec.tracks) == {0, 1}  # the 4-frame track is gone
     t = rec.tracks[0]
-    assert t.frames[0] == 0 and t.frames[-1] == 44  # the trailing lost frames are dropped
+    first = tracked[0].tracks[0].frames[0]  # the first frames, while the track was tentative, are not reported
+    assert first == TrackerConfig().confirm_frames - 1
+    assert t.frames[0] == first and t.frames[-1] == 44  # the trailing lost frames are dropped
     to_usd(rec, tmp_path / "gaps.usda")
     stage = Usd.Stage.Open(str(tmp_path / "gaps.usda"))
     root = stage.GetPrimAtPath("/World/Person_0")
@@ -422,7 +424,7 @@ def test_exports_show_tracked_frames_only(tracked, tmp_path):
     paths = to_bvh(rec, tmp_path / "bvh")
     assert sorted(p.name for p in paths) == ["person_0.bvh", "person_1.bvh"]
     frames = int(next(line for line in paths[0].read_text().splitlines() if line.startswith("Frames:")).split()[1])
-    assert frames == 45
+    assert frames == 45 - first
     doc = json.loads(to_json(rec, tmp_path / "gaps.json").read_text())
     status = {f["index"]: [p["status"] for p in f["persons"] if p["id"] == 0] for f in doc["frames"]}
     assert status[12] == ["lost"] and status[20] != ["lost"] and status[50] == []

@@ -20,7 +20,10 @@ def _track(cfg, scene):
     feet = [skel.joint_index(n) for n in ("l_ankle", "r_ankle", "l_toe_end", "r_toe_end")]
     low, depth = [], []
     for f, det in enumerate(scene.frames):
-        (s,) = tr.update(det)
+        states = tr.update(det)
+        if not states:  # the track's tentative first frames are not reported
+            continue
+        (s,) = states
         truth = scene.camera.cam_to_world(scene.truth_joints[f][0])
         low.append(s.joints_world[feet, 2].min() - truth[feet, 2].min())
         depth.append(s.joints_cam[0, 2])
@@ -64,9 +67,10 @@ def test_no_foot_below_the_floor_and_a_stance_foot_stays_put():
     assert len(feet) >= 2
     heights, positions = [], []
     for f, det in enumerate(scene.frames):
-        (s,) = tr.update(det)
+        states = tr.update(det)
         if f < 10:
             continue
+        (s,) = states
         jp, jr = skel.forward_kinematics(s.dof, s.size, s.root_base)
         x = scene.camera.cam_to_world(skel.site_positions(jp, jr, s.size, skel.layout_sites(scene.layout)[feet]))
         slot = int(np.flatnonzero(tr.slots.id == s.id)[0])

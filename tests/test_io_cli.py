@@ -161,7 +161,8 @@ def test_cli_track_video_with_model(tmp_path, capsys):
     assert rc == 0
     doc = _result(out)
     assert doc["fps"] == 25.0 and len(doc["frames"]) == 6
-    assert all(len(f["persons"]) == 1 for f in doc["frames"])
+    # One person, reported once confirmed (the first frames of a track are tentative).
+    assert [len(f["persons"]) for f in doc["frames"]] == [0, 0, 1, 1, 1, 1]
     assert (tmp_path / "p.mp4").stat().st_size > 0
     assert "detection:" in capsys.readouterr().out
 

@@ -23,6 +23,9 @@ from wtrack.synth import PersonSpec, make_scene
 from wtrack.tracker import Tracker
 from wtrack.types import TrackStatus
 
+REPORT_AT_ONCE = TrackerConfig(confirm_frames=1)
+"""Tracks reported from their first frame (not tentative first): these tests count frames and messages."""
+
 FRAMES = 30
 FPS = 30.0
 
@@ -112,7 +115,7 @@ def _world(bones: dict) -> dict:
 def test_vmc_stream_matches_the_tracked_joints():
     pytest.importorskip("pythonosc")
     scene = _scene()
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     base = _free_ports(2)
     receivers = [Receiver(base), Receiver(base + 1)]
     sender = live.vmc_sender(tracker.skeleton, FPS, f"127.0.0.1:{base}", people=2)
@@ -158,7 +161,7 @@ def test_vmc_slots_follow_the_tracks():
     from wtrack.live.vmc import VMCSender
 
     scene = _scene()
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     sender = VMCSender(tracker.skeleton, FPS, "127.0.0.1", _free_ports(1), people=1)
     try:
         states = tracker.update(scene.frames[0])
@@ -185,7 +188,7 @@ def test_websocket_stream_matches_the_tracked_joints():
     from websockets.sync.client import connect
 
     scene = _scene()
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     server = live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
     page = urllib.request.urlopen(server.url, timeout=10).read().decode()
     assert "<title>wtrack viewer</title>" in page and "WebSocket" in page
@@ -226,7 +229,7 @@ def test_a_client_that_does_not_read_is_skipped_not_waited_for(monkeypatch):
 
     monkeypatch.setattr(ws_module, "WRITE_LIMIT", 4096)
     scene = _scene()
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     states = tracker.update(scene.frames[0])
     server = live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
     try:
@@ -247,7 +250,7 @@ def test_a_client_that_does_not_read_is_skipped_not_waited_for(monkeypatch):
 
 def test_serve_port_in_use_and_bad_addresses():
     scene = _scene()
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
@@ -346,8 +349,9 @@ def test_cli_streams_vmc_and_reports_it(tmp_path, capsys):
             s.close()
     out = capsys.readouterr()
     assert rc == 0
-    assert got == [FRAMES, FRAMES], got
-    assert f"VMC: {2 * FRAMES} person-frames sent, 0 dropped" in out.out
+    shown = FRAMES - (TrackerConfig().confirm_frames - 1)  # tracks are reported once confirmed
+    assert got == [shown, shown], got
+    assert f"VMC: {2 * shown} person-frames sent, 0 dropped" in out.out
     assert f"127.0.0.1:{base}-{base + 1}" in out.err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cam.json", "kp.npz"]  # streaming only: no default file
 

@@ -31,13 +31,17 @@ def _track(skel, layout, scene, size):
     return np.array(errs), np.array(res), np.array(conf), tr, rec
 
 
+TENTATIVE = TrackerConfig().confirm_frames - 1
+"""A track's first frames, before it is confirmed, are not reported."""
+
+
 def test_hand_tracks_within_ten_percent_of_hand_length():
     """A synthetic hand sequence (1.5 px noise) tracks with a mean joint error ≤ 10% of hand length."""
     skel = load_skeleton("hand21")
     assert skel.joint_count == 21 and len(skel.layouts["hand21"]) == 21
     scene = make_object_scene(skel, "hand21", 90, noise_px=1.5, seed=2)
     errs, _, _, tr, _ = _track(skel, "hand21", scene, skel.size_default)
-    assert len(errs) == 90 and tr.ids_issued == 1
+    assert len(errs) == 90 - TENTATIVE and tr.ids_issued == 1
     assert errs.mean() <= 0.10 * skel.size_default
 
 
@@ -46,7 +50,7 @@ def test_documented_robot_arm_tracks():
     skel = load_skeleton(ROBOT)
     scene = make_object_scene(skel, "arm8", 90, noise_px=1.0, seed=4)
     errs, res, conf, tr, _ = _track(skel, "arm8", scene, 1.0)
-    assert tr.ids_issued == 1 and len(errs) == 90
+    assert tr.ids_issued == 1 and len(errs) == 90 - TENTATIVE
     assert np.nanmean(res) < 3.0 and conf.mean() > 0.9
     assert errs.mean() <= 0.15 * skel.size_default
 

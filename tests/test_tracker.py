@@ -154,14 +154,15 @@ def _good_detection(rng=None):
     ["empty", "low_confidence", "nan", "inf", "outside_image", "zero_size", "negative_confidence"],
 )
 def test_bad_frames_neither_crash_nor_spawn(case):
-    """Degenerate frames produce no track and leave the tracker usable."""
+    """Degenerate frames produce no track and leave the tracker usable: the next good frames start a track, reported
+    once confirmed."""
     tr = _fresh_tracker()
     good = _good_detection()
     kp, conf = good.keypoints.copy(), good.confidence.copy()
     if case == "empty":
         det = Detections.empty(17, "coco17")
     elif case == "low_confidence":
-        det = Detections(kp, conf * 0.3, "coco17")
+        det = Detections(kp, conf * 0.1, "coco17")  # below any detector's noise floor (spawning needs 0.1)
     elif case == "nan":
         kp[:] = np.nan
         det = Detections(kp, conf, "coco17")
@@ -177,6 +178,8 @@ def test_bad_frames_neither_crash_nor_spawn(case):
     for _ in range(3):
         assert tr.update(det) == []
     assert tr.track_count == 0
+    for _ in range(tr.config.confirm_frames - 1):
+        assert tr.update(good) == []  # tentative
     states = tr.update(good)
     assert len(states) == 1 and states[0].status == TrackStatus.NEW
     assert np.all(np.isfinite(states[0].joints_cam))
@@ -186,7 +189,8 @@ def test_nan_keypoints_inside_a_tracked_person_are_ignored():
     """A few NaN keypoints in a tracked person's detection are treated as missing, not propagated."""
     tr = _fresh_tracker()
     good = _good_detection()
-    tr.update(good)
+    for _ in range(tr.config.confirm_frames):
+        tr.update(good)
     kp = good.keypoints.copy()
     kp[0, [9, 10]] = np.nan
     states = tr.update(Detections(kp, good.confidence, "coco17"))
@@ -210,7 +214,7 @@ def test_ids_are_unique_and_never_reused_and_capacity_grows():
         PersonSpec(1.7, (x, 6.0), (x, 6.0), motion="stand", facing=-np.pi / 2) for x in np.linspace(-2.5, 2.5, 6)
     ]
     scene = make_scene(persons, 3, layout="coco17", seed=7)
-    tr = Tracker(scene.camera, TrackerConfig(capacity=2, max_age=0), layout="coco17")
+    tr = Tracker(scene.camera, TrackerConfig(capacity=2, max_age=0, confirm_frames=1), layout="coco17")
     states = tr.update(scene.frames[0])
     assert len(states) == 6 and tr.capacity >= 6
     first_ids = {s.id for s in states}
@@ -228,11 +232,12 @@ def test_world_frame_output_with_extrinsics():
     scene = make_scene([PersonSpec(1.7, (0.0, 5.0), (0.0, 5.0), motion="stand", facing=-np.pi / 2)], 3, layout="body25")
     tr = Tracker(scene.camera, TrackerConfig(), layout="body25")
     for det in scene.frames:
-        s = tr.update(det)[0]
+        states = tr.update(det)
+    s = states[0]
     np.testing.assert_allclose(s.joints_world, scene.camera.cam_to_world(s.joints_cam))
     toe = scene.skeleton.joint_index("l_toe_end")
     assert abs(s.joints_world[toe, 2]) < 0.05
-    no_ext = Tracker(Camera.from_fov(1280, 720), TrackerConfig(), layout="body25")
+    no_ext = Tracker(Camera.from_fov(1280, 720), TrackerConfig(confirm_frames=1), layout="body25")
     assert no_ext.update(scene.frames[0])[0].joints_world is None
 
 
@@ -321,7 +326,8 @@ def test_a_crouching_or_sitting_person_seen_from_the_front_is_not_mirrored(motio
         result, tr = _run(scene, TrackerConfig(pose_hypotheses=on), give_sizes=True)
         rel, _, _ = _errors(scene, result)
         err[on] = np.mean(rel[0][5:]) * 1e3
-        assert tr.ids_issued == 1 and all(len(f) == 1 for f in result)
+        tentative = tr.config.confirm_frames - 1  # the track's first frames are not reported
+        assert tr.ids_issued == 1 and all(len(f) == 1 for f in result[tentative:])
     assert err[True] < 60.0 and err[True] < 0.3 * err[False], err
 
 

@@ -19,6 +19,9 @@ from wtrack.synth import PersonSpec, make_scene
 from wtrack.tracker import Tracker
 from wtrack.viewer import ViewerServer, load_scene, page_html, scene_from_result, track_colour
 
+REPORT_AT_ONCE = TrackerConfig(confirm_frames=1)
+"""Tracks reported from their first frame (not tentative first): these tests count frames and messages."""
+
 FRAMES = 40
 
 
@@ -31,7 +34,7 @@ def result(tmp_path_factory) -> dict:
         PersonSpec(1.65, (0.2, 7.0), (0.2, 7.0), motion="wave", facing=-np.pi / 2),
     ]
     scene = make_scene(people, FRAMES, layout="body25", fps=30.0, noise_px=1.0, seed=3)
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     path = tmp_path_factory.mktemp("viewer") / "result.json"
     run(tracker, ((d, None, None) for d in scene.frames), 30.0, Outputs(json=path), progress=False)
     return {"path": path, "doc": json.loads(path.read_text())}
@@ -189,7 +192,7 @@ def test_live_page_draws_streamed_frames_and_shows_latency():
 
     people = [PersonSpec(1.75, (-0.8, 4.5), (0.6, 4.5), motion="walk"), PersonSpec(1.6, (1.2, 5.0), (1.2, 5.0))]
     scene = make_scene(people, 20, layout="body25", fps=30.0, seed=5)
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     server = live.live_server(tracker.skeleton, tracker.camera, 30.0, "127.0.0.1:0")
     try:
         with Browser() as b:
@@ -281,7 +284,7 @@ def test_viewer_reads_wtracks_glb_like_its_json(tmp_path, capsys):
         PersonSpec(1.80, (1.5, 5.5), (0.2, 5.2), motion="walk", phase=1.0),
     ]
     scene = make_scene(people, 30, layout="body25", fps=30.0, noise_px=1.0, seed=3)
-    tracker = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
     rec = Recording.for_tracker(tracker, 30.0)
     for det in scene.frames:
         rec.add(det.index, tracker.update(det))

@@ -64,10 +64,11 @@ class TrackerConfig:
     """A keypoint counts as visible (for spawning and sizing) at or above this confidence."""
     max_age: int = 5
     """Frames a track stays reported (status lost, extrapolated) while unmatched (paper: 0, delete at once)."""
-    reid_frames: int = 90
+    reid_frames: int = 150
     """Frames a track that has been unmatched for longer than ``max_age`` stays dormant — neither reported nor
     exported, predicted in 3D — so that a person who reappears after an occlusion or after leaving the view gets
-    their id back (paper: 0). The default is 3 s at 30 fps."""
+    their id back (paper: 0). The default is 5 s at 30 fps (wtrack eval's leave scene: a walker out of view for
+    3.5 s)."""
     reid_distance: float = 1.0
     """Re-identification gate [m]: how far on the floor a reappearing person may be from where the dormant track
     would be had it walked on (or stopped) since last seen; it widens by 2 cm per unseen frame, up to 3 m."""
@@ -75,6 +76,37 @@ class TrackerConfig:
     """Re-identification gate on stature (camera with a floor): sizes may differ by this fraction."""
     min_track_score: float = 0.2
     """A matched candidate scoring below this counts as a miss (the paper's "very low score")."""
+    score_calibration: bool = True
+    """Read ``alpha`` and ``min_track_score`` on the detector's own score scale: where the running median score of
+    the candidates matched to confirmed tracks is below 0.6, both are scaled by median / 0.6 (at least 0.2), so a
+    detector whose scores run low (a small model, hard footage: keypoint confidences of 0.4) still spawns people
+    (not in the paper: absolute thresholds there). Before any track is confirmed, the frame's best score stands in
+    for the median. The keypoint threshold is not scaled (scaling it cost 4 mm MPJPE at realistic noise)."""
+    confirm_frames: int = 3
+    """A new track is tentative — not reported, no id — until matched in this many consecutive frames; unmatched
+    once before that, it is dropped (1 = confirmed at once, as in the paper). At confirmation it is compared with
+    the lost and dormant tracks and takes the id of the one it continues (re-identification), else a new id."""
+    min_reid_hits: int = 10
+    """A track matched in fewer frames than this is deleted, not kept dormant, when it loses its detections (a
+    short-lived track is more likely a ghost than a person worth waiting for)."""
+    min_hit_ratio: float = 0.5
+    """A track younger than 30 frames (and at least 10) that was matched in fewer than this fraction of its frames
+    is deleted: it mostly extrapolates (a ghost between two people, a flickering false detection)."""
+    merge_cost: float = 0.04
+    """Two confirmed tracks whose fitted keypoints stay within this Eq. 4 cost of each other (4% of the person's
+    projected size) for ``merge_frames`` frames explain one person: the one matched in fewer frames is deleted. At
+    0.1 over 3 frames it deleted one of the salsa couple on wtrack eval (heavy noise)."""
+    merge_frames: int = 5
+    """Consecutive frames two tracks must overlap before they are merged."""
+    w_appearance: float = 0.5
+    """Weight of the appearance cue in association (added to Eq. 4's cost, which the gate still bounds) where the
+    detections carry appearance descriptors (video input: colour histograms of torso and legs)."""
+    appearance_veto: float = 0.55
+    """Appearance distance (Hellinger, 0 = alike, 1 = disjoint) above which a track and a candidate are not
+    associated and a dormant track is not re-identified, once the track's descriptor has seen 5 frames."""
+    depth_order: bool = False
+    """An occluded candidate (keypoints missing inside a nearer candidate's box) is not matched to a track predicted
+    in front of the track that matched the occluder: a person hidden by another stays behind them."""
     gate: float = 0.5
     """Association gate on Eq. 4's cost, in units of the person's projected size."""
     adapt_size: bool = True
@@ -129,6 +161,13 @@ class TrackerConfig:
             "alpha": 0 <= self.alpha <= 1,
             "max_age": self.max_age >= 0,
             "reid_frames": self.reid_frames >= 0,
+            "confirm_frames": self.confirm_frames >= 1,
+            "min_reid_hits": self.min_reid_hits >= 0,
+            "min_hit_ratio": 0 <= self.min_hit_ratio <= 1,
+            "merge_cost": self.merge_cost >= 0,
+            "merge_frames": self.merge_frames >= 1,
+            "w_appearance": self.w_appearance >= 0,
+            "appearance_veto": 0 < self.appearance_veto <= 1,
             "reid_distance": self.reid_distance > 0,
             "gate": self.gate > 0,
             "size_frames": self.size_frames >= 1,
@@ -164,6 +203,13 @@ class TrackerConfig:
             alpha=0.5,
             max_age=0,
             reid_frames=0,
+            score_calibration=False,
+            confirm_frames=1,
+            min_reid_hits=0,
+            min_hit_ratio=0.0,
+            merge_cost=0.0,
+            w_appearance=0.0,
+            depth_order=False,
             depth_fraction=0.3,
             w_floor=0.0,
             w_contact=0.0,

@@ -369,8 +369,9 @@ def run(
             stats = {"summary": {"frames": summary.frames, "fit_ms": summary.fit_ms, "detect_ms": summary.detect_ms}}
             if summary.offline_ms is not None:
                 stats["summary"]["offline_ms"] = summary.offline_ms
-            # On an input shorter than the minimum, a track seen throughout is kept.
-            shown = rec.for_export(min(outputs.min_track_frames, summary.frames)).select(outputs.ids, outputs.frames)
+            # On an input shorter than the minimum, a track seen throughout (once confirmed) is kept.
+            whole = max(summary.frames - (tracker.config.confirm_frames - 1), 1)
+            shown = rec.for_export(min(outputs.min_track_frames, whole)).select(outputs.ids, outputs.frames)
             summary.exported = len(shown.tracks)
             with OutputSet() as files:  # all or nothing: renamed together once every export has succeeded
                 if outputs.json is not None:

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from .appearance import SIZE as APPEARANCE_SIZE
+
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
 
@@ -32,6 +34,10 @@ class Slots:
         kp_floor: each foot keypoint's height above the floor when standing [m] (0 for the others), [capacity, K].
         loss_root, loss_vel: the root position [m] and per-frame velocity [m] (camera frame) when the track was last
             matched, for re-identification, [capacity, 3].
+        tentative: the track is not confirmed yet (not reported; its id is an internal key), bool.
+        hits: frames in which the track was matched, int64.
+        overlap: consecutive frames in which the track's fit coincided with an older track's (merging), int64.
+        app: the track's appearance descriptor (a slow running mean), [capacity, F]; app_n: frames averaged.
     """
 
     id: np.ndarray
@@ -49,6 +55,11 @@ class Slots:
     kp_floor: np.ndarray
     loss_root: np.ndarray
     loss_vel: np.ndarray
+    tentative: np.ndarray
+    hits: np.ndarray
+    overlap: np.ndarray
+    app: np.ndarray
+    app_n: np.ndarray
     size_samples: list[list[float]] = field(default_factory=list)
 
     @classmethod
@@ -71,6 +82,11 @@ class Slots:
             kp_floor=np.zeros((n, keypoint_count)),
             loss_root=np.zeros((n, 3)),
             loss_vel=np.zeros((n, 3)),
+            tentative=np.zeros(n, dtype=bool),
+            hits=np.zeros(n, dtype=np.int64),
+            overlap=np.zeros(n, dtype=np.int64),
+            app=np.zeros((n, APPEARANCE_SIZE)),
+            app_n=np.zeros(n, dtype=np.int64),
             size_samples=[[] for _ in range(n)],
         )
 

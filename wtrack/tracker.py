@@ -6,12 +6,16 @@ for many trackers at once):
 1. :meth:`Tracker.begin` — sanitise the candidates (non-finite or off-image keypoints become missing; tiny
    candidates are dropped), remove the lens distortion, predict every live track (the frame's one prediction) and
    upload it; then the *predict* launch projects the prediction (:meth:`wtrack.launch.Launcher.predict`);
-2. :meth:`Tracker.plan` — associate tracks and candidates by Eq. 4 (:mod:`wtrack.association`), spawn a track for
-   each unmatched candidate with score ≥ α and a visible torso (sizing §4.1 in :mod:`wtrack.sizing`, placement
-   §4.2 in :mod:`wtrack.placement`), and upload the solve's inputs; then the *solve* launch fits Eq. 1 for all
-   matched and new tracks (:func:`wtrack.kernels.solve`), warm-started at the prediction;
-3. :meth:`Tracker.finish` — read the solution back, age unmatched tracks, delete those past ``max_age``, refine
-   sizes, and return the states.
+2. :meth:`Tracker.plan` — associate tracks and candidates by Eq. 4 (:mod:`wtrack.association`) plus, where the
+   detections carry them, appearance descriptors (:mod:`wtrack.appearance`); re-identify dormant tracks; spawn a
+   tentative track for each unmatched candidate with score ≥ α (on the detector's own score scale) and a visible
+   torso (sizing §4.1 in :mod:`wtrack.sizing`, placement §4.2 in :mod:`wtrack.placement`), and upload the solve's
+   inputs; then the *solve* launch fits Eq. 1 for all matched and new tracks (:func:`wtrack.kernels.solve`),
+   warm-started at the prediction;
+3. :meth:`Tracker.finish` — read the solution back, age unmatched tracks (lost, then dormant, then deleted), drop
+   tentative tracks missed once and ghosts, confirm tentative tracks (taking a lost or dormant track's id where they
+   continue it, else a new id), merge duplicates, refine sizes and appearance, and return the states of the
+   confirmed tracks.
 
 Slot arrays have a fixed capacity on the Warp device; spawning and deleting flip a slot's use, and a full tracker
 doubles its capacity.
@@ -19,11 +23,14 @@ doubles its capacity.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
+from .appearance import PART_BINS, PARTS
+from .appearance import distance as appearance_distance
 from .association import associate, association_cost
 from .calibration import SelfCalibration
 from .camera import Camera
@@ -48,6 +55,8 @@ class Candidates:
         vis_w: confidences of the visible keypoints (≥ ``keypoint_threshold``), 0 elsewhere, [M, K].
         score: detection scores, [M]. extent: pixel extent of the visible keypoints [px], [M].
         source: index of each candidate in the frame's Detections, [M]. sizes: caller-given sizes [m] or None.
+        appearance: appearance descriptors [M, F], or None (keypoint input).
+        occluder: the candidate whose box covers this one's (this one has fewer visible keypoints), -1 if none, [M].
     """
 
     px: np.ndarray
@@ -57,6 +66,8 @@ class Candidates:
     extent: np.ndarray
     source: np.ndarray
     sizes: np.ndarray | None
+    appearance: np.ndarray | None = None
+    occluder: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.px)
@@ -79,6 +90,7 @@ class Frame:
         hypotheses: (new track's slot, spare slot solving it from another start), [n, 2].
         obs, w: the keypoints [px] and confidences each slot is fitted to, [S, K, 2] and [S, K].
         sigma: the fit term's σ of each slot [px], [S].
+        confirmed: slots whose tentative track was confirmed this frame under a new id, [S] bool.
     """
 
     candidates: Candidates
@@ -94,6 +106,7 @@ class Frame:
     obs: np.ndarray | None = None
     w: np.ndarray | None = None
     sigma: np.ndarray | None = None
+    confirmed: np.ndarray | None = None
 
     @property
     def needs_prediction(self) -> bool:
@@ -106,8 +119,54 @@ class Frame:
         return self.solve is not None and bool(self.solve.any())
 
 
+TENTATIVE_KEY = 1 << 40
+"""Tentative tracks carry internal keys from here up (never shown): their id comes at confirmation."""
+
+REFERENCE_SCORE = 0.6
+"""Detectors whose matched candidates score at least this (median) keep the thresholds as they are; below it they
+are scaled by median / REFERENCE_SCORE (``TrackerConfig.score_calibration``). Scaling already from 0.85 (the
+median on wtrack eval at realistic noise) let people half in view spawn a few frames earlier there, sized from
+that partial view (walk: 43 → 47 mm MPJPE)."""
+
+WHOLE_FRACTION = 0.7
+"""Only candidates showing this fraction of their keypoints calibrate the score scale: a person half in view or half
+hidden scores low for that reason, not for the detector's."""
+
+MIN_SCORE_SCALE = 0.2
+"""The score thresholds are never scaled below this: α = 0.5 stays ≥ 0.1, under which scores are noise for any
+detector."""
+
 HYPOTHESIS_MARGIN = 0.05
 """A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
+
+
+def occluders(lo: np.ndarray, hi: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """For each of M candidates, the candidate that occludes it, -1 where none: one whose box of visible keypoints
+    covers at least 30% of this one's box, is at least half as large, and shows more keypoints (an occluded person
+    loses keypoints to the one in front).
+
+    Args:
+        lo, hi: box corners of the visible keypoints [px], [M, 2] (inf where fewer than one is visible).
+        visible: visible keypoint counts, [M].
+    Returns:
+        [M] int64.
+    """
+    M = len(lo)
+    out = np.full(M, -1, dtype=np.int64)
+    if M < 2:
+        return out
+    ok = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+    lo, hi = np.where(ok[:, None], lo, 0.0), np.where(ok[:, None], hi, 0.0)
+    area = np.prod(np.maximum(hi - lo, 0.0), axis=1)
+    inter = np.prod(np.maximum(np.minimum(hi[:, None], hi[None]) - np.maximum(lo[:, None], lo[None]), 0.0), axis=2)
+    cover = inter / np.maximum(area[:, None], 1e-9)  # [m, n]: how much of m's box n covers
+    cand = (cover >= 0.3) & (area[None] >= 0.5 * area[:, None]) & (visible[None] > visible[:, None])
+    cand &= ok[:, None] & ok[None] & ~np.eye(M, dtype=bool)
+    score = np.where(cand, cover, -1.0)
+    best = score.argmax(1)
+    has = score[np.arange(M), best] > 0
+    out[has] = best[has]
+    return out
 
 
 def hypothesis_poses(skeleton: Skeleton) -> list[np.ndarray]:
@@ -176,6 +235,10 @@ class Tracker:
         self.transfer = Transfer()
         self._shared = shared_data is not None
         self._ids_issued = 0
+        self._keys_issued = 0
+        self._scores: deque[float] = deque(maxlen=300)  # scores of candidates matched to confirmed tracks
+        self._score_scale = 1.0
+        self._frame_best: deque[float] = deque(maxlen=30)  # each frame's best candidate score
         self.launcher: Launcher | None = None
         capacity = shared_data.person_capacity if shared_data is not None else c.capacity
         self.slots = Slots.empty(capacity, self.skeleton.dof_count, self.skeleton.joint_count, self.K)
@@ -223,6 +286,7 @@ class Tracker:
         """Forget every track (ids keep counting up: an id is never reused by this tracker)."""
         self.slots.id[:] = -1
         self.slots.hist_n[:] = 0
+        self.slots.tentative[:] = False
         self.frame = 0
 
     @property
@@ -233,7 +297,7 @@ class Tracker:
     def _reported(self) -> np.ndarray:
         """Live slots that are reported: matched, or unmatched for at most ``max_age`` frames."""
         live = self.slots.live()
-        return live[self.slots.time_since_update[live] <= self.config.max_age]
+        return live[(self.slots.time_since_update[live] <= self.config.max_age) & ~self.slots.tentative[live]]
 
     @property
     def ids_issued(self) -> int:
@@ -278,10 +342,15 @@ class Tracker:
             root_z = np.maximum(frame.pred[live, 2], 0.1)
             track_px = self.camera.focal * self.slots.size[live] / root_z
             cost = association_cost(frame.pred_px[live], track_px, cand.px, cand.conf)
-            pairs, unmatched, _ = associate(cost, cfg.gate)
+            gate_cost = cost.copy()
+            cost = self._appearance_cost(cost, live, cand)
+            cost = self._depth_order(cost, gate_cost, live, frame.pred, cand)
+            # The gate bounds Eq. 4's cost alone: the appearance term ranks, it does not widen the gate.
+            cost = np.where(gate_cost <= cfg.gate, cost, np.inf)
+            pairs, unmatched, _ = associate(cost, cfg.gate + cfg.w_appearance)
             pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
             # A matched candidate with a very low score counts as a miss (paper §4.3).
-            ok = cand.score[pairs[:, 1]] >= cfg.min_track_score
+            ok = cand.score[pairs[:, 1]] >= cfg.min_track_score * self._score_scale
             matches = np.stack([live[pairs[ok, 0]], pairs[ok, 1]], axis=1)
             unmatched = sorted(set(unmatched) | set(pairs[~ok, 1].tolist()))
         revived = np.array(self._revive(cand, unmatched, dormant), dtype=np.int64).reshape(-1, 2)
@@ -343,6 +412,9 @@ class Tracker:
             solve = solve.copy()
             solve[h] = False
             frame.solve, frame.det_of_slot[h], frame.is_new[h] = solve, -1, False
+        # A tentative track missed once is dropped (most false detections do not repeat frame after frame).
+        drop = (sl.id >= 0) & sl.tentative & ~solve
+        sl.id[drop], sl.tentative[drop] = -1, False
         lost = (sl.id >= 0) & ~solve
         # Where a track was and how it moved when it lost its detections: re-identification extrapolates from it.
         newly_lost = lost & (sl.time_since_update == 0)
@@ -355,11 +427,20 @@ class Tracker:
         sl.time_since_update = np.where(solve, 0, np.where(lost, sl.time_since_update + 1, sl.time_since_update))
         sl.age = np.where(sl.id >= 0, sl.age + 1, sl.age)
         sl.id[lost & (sl.time_since_update > cfg.max_age + cfg.reid_frames)] = -1
+        sl.hits = np.where(solve, sl.hits + 1, sl.hits)
+        self._prune(lost)
+        self._update_appearance(frame.candidates, frame.det_of_slot, solve)
+        frame.confirmed = self._confirm(solve)
+        self._merge(kp, frame.w, solve)
         self._refine_sizes(frame.candidates, frame.matches)
         self._keep_known_heights(np.nonzero(solve)[0])
         self._self_calibrate(frame)
+        confirmed_solved = np.nonzero(solve & (sl.id >= 0) & ~sl.tentative)[0]
+        m = frame.det_of_slot[confirmed_solved]
+        whole = (frame.candidates.vis_w[m] > 0).mean(1) >= WHOLE_FRACTION
+        self._scores.extend(frame.candidates.score[m[whole]].tolist())
         if self.observation_log is not None:
-            for s in np.nonzero(solve)[0]:
+            for s in confirmed_solved:
                 self.observation_log.add(self.frame, sl.id[s], frame.obs[s], frame.w[s], frame.sigma[s],
                                          (float(sl.size[s]), sl.bone[s].copy(), sl.kpoff[s].copy(), sl.base[s].copy(),
                                           sl.kp_floor[s].copy()))  # fmt: skip
@@ -373,7 +454,8 @@ class Tracker:
         for s in self._reported():
             if solve[s]:
                 jc, kps, res, conf_s = joints[s], kp[s], residual[s], float(confidence[s])
-                status = TrackStatus.NEW if frame.is_new[s] else TrackStatus.TRACKED
+                new = frame.confirmed[s] or (frame.is_new[s] and cfg.confirm_frames <= 1)
+                status = TrackStatus.NEW if new else TrackStatus.TRACKED
                 det_index = int(src[frame.det_of_slot[s]])
             else:
                 # A lost track shows its prediction (FK of the predict launch, left untouched by the solve).
@@ -418,19 +500,27 @@ class Tracker:
         px = np.where(bad[..., None], 0.0, px)
         conf = np.where(self.camera.in_image(px), conf, 0.0)
         px = self.camera.undistort(px)
-        vis = conf >= self.config.keypoint_threshold
-        lo = np.where(vis[..., None], px, np.inf).min(1)
-        hi = np.where(vis[..., None], px, -np.inf).max(1)
-        extent = np.where(vis.sum(1) >= 2, np.max(hi - lo, axis=1), 0.0)
         if det.score is not None:
             score = np.clip(np.nan_to_num(det.score, nan=0.0), 0.0, 1.0)
         else:
             score = conf.mean(1) if self.K else np.zeros(len(conf))
+        vis = conf >= self.config.keypoint_threshold
+        self._score_scale = self._detector_scale(score[vis.mean(1) >= WHOLE_FRACTION] if self.K else score)
+        lo = np.where(vis[..., None], px, np.inf).min(1)
+        hi = np.where(vis[..., None], px, -np.inf).max(1)
+        extent = np.where(vis.sum(1) >= 2, np.max(hi - lo, axis=1), 0.0)
         keep = extent >= self.config.min_person_px
         src = np.nonzero(keep)[0]
         sizes = det.size[src] if det.size is not None else None
         vis_w = np.where(vis, conf, 0.0)
-        return Candidates(px[keep], conf[keep], vis_w[keep], score[keep], extent[keep], src, sizes)
+        app = None
+        if det.appearance is not None:
+            if det.appearance.shape[1] != self.slots.app.shape[1]:
+                raise ValueError(f"appearance descriptors must have {self.slots.app.shape[1]} values "
+                                 f"(wtrack.appearance.describe), got {det.appearance.shape[1]}")  # fmt: skip
+            app = np.nan_to_num(det.appearance[src], nan=0.0)
+        occluder = occluders(lo[keep], hi[keep], vis[keep].sum(1))
+        return Candidates(px[keep], conf[keep], vis_w[keep], score[keep], extent[keep], src, sizes, app, occluder)
 
     def _predict(self) -> np.ndarray:
         """Constant-velocity prediction of every slot's pose, [capacity, D]; a lost track's velocity decays."""
@@ -458,6 +548,198 @@ class Tracker:
             return np.zeros(4)
         n = self.camera.R[:, 2]
         return np.append(n, -n @ self.camera.t)
+
+    # ---- identity: appearance, depth order, detector scale, confirmation, pruning and merging --------------------
+    def _detector_scale(self, score: np.ndarray) -> float:
+        """The factor on the score thresholds for this detector's score scale (``TrackerConfig.score_calibration``):
+        the running median score of (mostly visible, WHOLE_FRACTION) candidates matched to confirmed tracks over
+        REFERENCE_SCORE, capped at 1 (and at least MIN_SCORE_SCALE). Until 10 such scores are known, the upper
+        quartile of the best mostly visible candidate's score of each of the last 30 frames stands in, once 5
+        frames had one. ``score``: the frame's mostly visible candidates' scores."""
+        if not self.config.score_calibration:
+            return 1.0
+        if len(score):
+            self._frame_best.append(float(score.max()))
+        if len(self._scores) >= 10:
+            ref = float(np.median(self._scores))
+        elif len(self._frame_best) >= 5:
+            ref = float(np.percentile(self._frame_best, 75))
+        else:
+            return 1.0
+        return float(np.clip(ref / REFERENCE_SCORE, MIN_SCORE_SCALE, 1.0))
+
+    def _appearance_cost(self, cost: np.ndarray, slots: np.ndarray, cand: Candidates,
+                         cols: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+        """``cost`` [T, M] of tracks ``slots`` against candidates (``cols`` of them, or all) with the appearance cue:
+        w_appearance × the descriptor distance added (a track or candidate without one: the typical distance of
+        one person to themselves, 0.25, so that neither side is favoured), infinite above the veto once the track's
+        descriptor has averaged 5 frames."""
+        cfg = self.config
+        if cand.appearance is None or cfg.w_appearance <= 0 or not len(slots):
+            return cost
+        app = cand.appearance if cols is None else cand.appearance[cols]
+        sl = self.slots
+        d = appearance_distance(sl.app[slots], app)
+        known = (sl.app_n[slots] >= 1)[:, None] & np.isfinite(d)
+        out = cost + cfg.w_appearance * np.where(known, d, 0.25)
+        veto = (sl.app_n[slots] >= 5)[:, None] & np.isfinite(d) & (d > cfg.appearance_veto)
+        return np.where(veto, np.inf, out)
+
+    def _depth_order(self, cost: np.ndarray, gate_cost: np.ndarray, live: np.ndarray, pred: np.ndarray,
+                     cand: Candidates) -> np.ndarray:  # fmt: skip
+        """An occluded candidate is not matched to a track predicted 0.3 m or more in front of the track that best
+        matches its occluder: a person hidden by another stays behind them (``TrackerConfig.depth_order``).
+
+        Only clear cases count — the candidate shows at most 60% of the keypoints and its occluder a quarter of
+        them more — because visible counts also fall by noise: on wtrack eval at heavy noise the looser test of
+        :func:`occluders` alone swapped tracks of people walking past each other (enter6: 8 switches against 0)."""
+        if not self.config.depth_order or cand.occluder is None or len(live) < 2:
+            return cost
+        shown = (cand.vis_w > 0).sum(1)
+        occ = cand.occluder
+        clear = (occ >= 0) & (shown <= 0.6 * self.K)
+        clear &= np.where(occ >= 0, shown[np.maximum(occ, 0)] >= shown + 0.25 * self.K, False)
+        occluded = np.nonzero(clear)[0]
+        if not len(occluded):
+            return cost
+        cost = cost.copy()
+        z = pred[live, 2]
+        for m in occluded:
+            n = cand.occluder[m]
+            u = int(np.argmin(gate_cost[:, n]))
+            if gate_cost[u, n] > self.config.gate:
+                continue
+            front = z < z[u] - 0.3
+            front[u] = True  # nor to the occluder's own track
+            cost[front, m] = np.inf
+        return cost
+
+    def _prune(self, lost: np.ndarray) -> None:
+        """Delete tracks unlikely to be a person: one matched in fewer than ``min_reid_hits`` frames when it turns
+        dormant, and a young one (10-29 frames) matched in fewer than ``min_hit_ratio`` of its frames."""
+        cfg, sl = self.config, self.slots
+        live = (sl.id >= 0) & ~sl.tentative
+        dormant_now = lost & (sl.time_since_update == cfg.max_age + 1) & (sl.hits < cfg.min_reid_hits)
+        young = live & (sl.age >= 10) & (sl.age < 30) & (sl.hits < cfg.min_hit_ratio * sl.age)
+        sl.id[live & (dormant_now | young)] = -1
+
+    def _update_appearance(self, cand: Candidates, det_of_slot: np.ndarray, solve: np.ndarray) -> None:
+        """Each matched track's descriptor moves toward its candidate's (a running mean, then at a rate of 0.1 per
+        frame), part by part where the candidate shows the part; skipped for candidates occluding or occluded by
+        another (their regions hold two people's colours)."""
+        if cand.appearance is None:
+            return
+        sl = self.slots
+        involved = self._occlusion_involved(cand)
+        for s in np.nonzero(solve & (sl.id >= 0))[0]:
+            m = det_of_slot[s]
+            if m < 0 or involved[m]:
+                continue
+            new = cand.appearance[m].reshape(PARTS, PART_BINS)
+            old = sl.app[s].reshape(PARTS, PART_BINS)
+            shown, had = new.sum(1) > 0, old.sum(1) > 0
+            rate = max(1.0 / (sl.app_n[s] + 1), 0.1)
+            mixed = np.where(had[:, None], (1 - rate) * old + rate * new, new)
+            sl.app[s] = np.where(shown[:, None], mixed, old).reshape(-1)
+            sl.app_n[s] += int(shown.any())
+
+    @staticmethod
+    def _occlusion_involved(cand: Candidates) -> np.ndarray:
+        """Candidates occluding or occluded by another, [M] bool."""
+        involved = np.zeros(len(cand), dtype=bool)
+        occ = cand.occluder
+        if occ is not None:
+            involved[occ >= 0] = True
+            involved[occ[occ >= 0]] = True
+        return involved
+
+    def _confirm(self, solve: np.ndarray) -> np.ndarray:
+        """Confirm tentative tracks matched in ``confirm_frames`` frames: each takes the id of the lost or dormant
+        track it continues — by where that person would be (walked on or stopped), stature and appearance — or a
+        new id. Returns the slots confirmed under a new id, [S] bool."""
+        cfg, sl = self.config, self.slots
+        confirmed = np.zeros(self.capacity, dtype=bool)
+        ready = np.nonzero((sl.id >= 0) & sl.tentative & solve & (sl.hits >= cfg.confirm_frames))[0]
+        if not len(ready):
+            return confirmed
+        old = np.nonzero((sl.id >= 0) & ~sl.tentative & ~solve)[0]
+        pairs = []
+        if len(old):
+            unseen = sl.time_since_update[old].astype(float)
+            root = sl.hist1[ready, 0:3]
+            distance = np.full((len(ready), len(old)), np.inf)
+            cam = self.camera
+            # Depth along the ray is proportional to the assumed size: the old track's positions are compared as if
+            # it had the new track's size, so that a stature misjudged on either side does not move it away.
+            rescale = (sl.size[ready][:, None] / np.maximum(sl.size[old], 1e-6)[None])[..., None]  # [R, O, 1]
+            for expected in (sl.loss_root[old] + sl.loss_vel[old] * unseen[:, None], sl.loss_root[old]):
+                e = expected[None] * rescale  # [R, O, 3]
+                if cam.has_extrinsics:
+                    d = cam.cam_to_world(root)[:, None, :2] - cam.cam_to_world(e)[..., :2]
+                else:
+                    d = (root[:, None] - e)[..., [0, 2]]
+                distance = np.minimum(distance, np.linalg.norm(d, axis=-1))
+            gate = np.minimum(cfg.reid_distance + 0.02 * unseen, 3.0)
+            cost = distance / gate[None]
+            if cam.has_extrinsics and self.calibration is None:
+                # A tentative track's stature rests on a few frames: a looser gate than a dormant track's. Under a
+                # self-calibrated floor statures are too uncertain to veto (the street video: 1.14 against 1.54 m
+                # for one woman before and after she was hidden).
+                ratio = sl.size[ready][:, None] / sl.size[old][None]
+                cost = np.where(np.abs(ratio - 1) > 2 * cfg.reid_size_ratio, np.inf, cost)
+            if cfg.w_appearance > 0:
+                d = appearance_distance(sl.app[ready], sl.app[old])
+                known = (sl.app_n[ready] >= 1)[:, None] & (sl.app_n[old] >= 1)[None] & np.isfinite(d)
+                cost = cost + cfg.w_appearance * np.where(known, d, 0.25)
+                cost = np.where(known & (sl.app_n[old] >= 5)[None] & (d > cfg.appearance_veto), np.inf, cost)
+            pairs, _, _ = associate(cost, 1.0 + cfg.w_appearance)
+        taken = set()
+        for r, o in pairs:
+            s, t = int(ready[r]), int(old[o])
+            sl.id[s] = sl.id[t]
+            sl.age[s], sl.hits[s] = sl.age[t], sl.hits[t] + sl.hits[s]
+            if sl.app_n[t] > 0:
+                sl.app[s], sl.app_n[s] = sl.app[t], sl.app_n[t]
+            sl.id[t] = -1
+            taken.add(s)
+        known = self._known_heights
+        for s in ready:
+            sl.tentative[s] = False
+            if s in taken:
+                continue
+            sl.id[s] = self._ids_issued
+            self._ids_issued += 1
+            confirmed[s] = True
+            if int(sl.id[s]) in known:  # a stature the user gave for this id (see _keep_known_heights)
+                sl.fixed_size[s] = True
+                self._set_size(int(s), known[int(sl.id[s])])
+        return confirmed
+
+    def _merge(self, kp: np.ndarray, w: np.ndarray, solve: np.ndarray) -> None:
+        """Two confirmed tracks whose fitted keypoints [px] coincide (Eq. 4 cost below ``merge_cost``, over the
+        keypoints both observe) for ``merge_frames`` frames explain one person: the one matched in fewer frames is
+        deleted."""
+        cfg, sl = self.config, self.slots
+        if cfg.merge_cost <= 0:
+            return
+        s = np.nonzero(solve & (sl.id >= 0) & ~sl.tentative)[0]
+        sl.overlap[(sl.id < 0) | ~solve] = 0
+        if len(s) < 2:
+            return
+        both = np.minimum(w[s][:, None], w[s][None])  # [n, n, K]
+        dist = np.linalg.norm(kp[s][:, None] - kp[s][None], axis=-1)
+        size_px = self.camera.focal * sl.size[s] / np.maximum(sl.hist1[s, 2], 0.1)
+        cost = (both * dist).sum(-1) / np.maximum(both.sum(-1), 1e-9) / np.maximum(size_px, 1.0)[:, None]
+        np.fill_diagonal(cost, np.inf)
+        close = (cost < cfg.merge_cost).any(1)
+        sl.overlap[s] = np.where(close, sl.overlap[s] + 1, 0)
+        for i in np.nonzero(close & (sl.overlap[s] >= cfg.merge_frames))[0]:
+            j = int(np.argmin(cost[i]))
+            a, b = int(s[i]), int(s[j])
+            if sl.id[a] < 0 or sl.id[b] < 0:
+                continue
+            loser = a if (sl.hits[a], -sl.id[a]) < (sl.hits[b], -sl.id[b]) else b
+            sl.id[loser] = -1
 
     # ---- spawning and sizing ---------------------------------------------------------------------------------
     def _hypotheses(self, new: np.ndarray) -> np.ndarray:
@@ -541,11 +823,18 @@ class Tracker:
             free = self.slots.free()
         sl, out = self.slots, []
         known = self._known_heights
+        tentative = cfg.confirm_frames > 1
         for i, m in enumerate(idx):
             s = int(free[i])
-            sl.id[s] = self._ids_issued
-            self._ids_issued += 1
+            if tentative:  # an internal key until confirmed (see _confirm)
+                sl.id[s] = TENTATIVE_KEY + self._keys_issued
+                self._keys_issued += 1
+            else:
+                sl.id[s] = self._ids_issued
+                self._ids_issued += 1
+            sl.tentative[s] = tentative
             sl.age[s] = sl.time_since_update[s] = sl.hist_n[s] = sl.size_from[s] = 0
+            sl.hits[s] = sl.overlap[s] = sl.app_n[s] = 0
             if int(sl.id[s]) in known:  # a stature the user gave for this id: kept (see _keep_known_heights)
                 size[i], fixed[i] = known[int(sl.id[s])], True
             sl.fixed_size[s] = fixed[i]
@@ -565,7 +854,7 @@ class Tracker:
             return idx
         vis_w = cand.vis_w[idx]
         visible = [group_mean(cand.px[idx], vis_w, g)[1] for g in (self.roles.upper, self.roles.lower, self.roles.root)]
-        return idx[(cand.score[idx] >= self.config.alpha) & visible[0] & visible[1] & visible[2]]
+        return idx[(cand.score[idx] >= self.config.alpha * self._score_scale) & visible[0] & visible[1] & visible[2]]
 
     def _revive(self, cand: Candidates, unmatched: list[int], dormant: np.ndarray):
         """Re-identification: match dormant tracks to candidates that would otherwise start new tracks, by where the
@@ -598,7 +887,9 @@ class Tracker:
             stature = size_from_ground(cam, px, w, roles, skel.size_default, (skel.size_min, skel.size_max))
             differs = np.abs(stature[None] / size[:, None] - 1) > cfg.reid_size_ratio
             cost = np.where(differs & np.isfinite(stature)[None], np.inf, cost)
-        pairs, _, _ = associate(cost, 1.0)
+        if cand.appearance is not None:
+            cost = self._appearance_cost(cost, dormant, cand, idx)
+        pairs, _, _ = associate(cost, 1.0 + cfg.w_appearance)
         out = []
         for t, m in pairs:
             s, c = int(dormant[t]), int(idx[m])
@@ -643,6 +934,9 @@ class Tracker:
         if not (cfg.adapt_size and self.camera.has_extrinsics and len(matches)):
             return
         m = matches[:, 0]
+        # Tried and measured worse on wtrack eval: skipping samples of candidates that occlude or are occluded by
+        # another (four scenes at realistic noise: 74.2 → 76.2 mm), and sampling beyond size_frames until that many
+        # samples (a dancer whose first 30 frames gave none was then sized 0.97 m from three odd poses).
         keep = ~sl.fixed_size[m] & (sl.age[m] - sl.size_from[m] < cfg.size_frames)
         slots, m_idx = matches[keep, 0], matches[keep, 1]
         if len(slots) == 0:
