@@ -306,3 +306,18 @@ def test_street_video_identities_on_labelled_frames(tmp_path):
             if p["status"] != "lost":
                 per_track[p["id"]] = per_track.get(p["id"], 0) + 1
     assert min(per_track.values()) >= 10, per_track
+
+
+def test_stature_keeps_an_id_from_someone_taller():
+    """Proportions as a cue: a person leaves and, 0.5 s later, someone 20% taller steps into the same spot (same
+    clothes, or no image at all): under a known floor their statures differ beyond ``reid_size_ratio`` and the
+    newcomer gets a new id; someone of the same stature is re-identified."""
+    for tall, ids in ((1.70 * 1.2, 2), (1.70, 1)):
+        people = [PersonSpec(1.70, (1.0, 5.5), (1.0, 5.5), motion="stand", facing=-np.pi / 2, last=29),
+                  PersonSpec(tall, (1.0, 5.5), (1.0, 5.5), motion="stand", facing=-np.pi / 2, first=45)]  # fmt: skip
+        scene = make_scene(people, 70, layout="coco17", noise_px=1.0, seed=8)
+        assert scene.camera.has_extrinsics
+        tr = Tracker(scene.camera, TrackerConfig(), layout="coco17")
+        for det in scene.frames:
+            tr.update(det)
+        assert tr.ids_issued == ids, (tall, tr.ids_issued)

@@ -306,7 +306,8 @@ class Tracker:
 
     # ---- the frame -------------------------------------------------------------------------------------------
     def update(self, detections: Detections) -> list[PersonState]:
-        """Track one frame. Returns the state of every live track (new, tracked and lost)."""
+        """Track one frame. Returns the state of every reported track: confirmed (tentative ones are not) and new,
+        tracked, or lost for at most ``max_age`` frames (dormant ones are not)."""
         frame = self.begin(detections)
         if frame.needs_prediction:
             self.launcher.predict()
@@ -682,11 +683,10 @@ class Tracker:
             gate = np.minimum(cfg.reid_distance + 0.02 * unseen, 3.0)
             cost = distance / gate[None]
             if cam.has_extrinsics and self.calibration is None:
-                # A tentative track's stature rests on a few frames: a looser gate than a dormant track's. Under a
-                # self-calibrated floor statures are too uncertain to veto (the street video: 1.14 against 1.54 m
-                # for one woman before and after she was hidden).
+                # Statures differ: someone else. Under a self-calibrated floor statures are too uncertain to veto
+                # (the street video: 1.14 against 1.54 m for one woman before and after she was hidden).
                 ratio = sl.size[ready][:, None] / sl.size[old][None]
-                cost = np.where(np.abs(ratio - 1) > 2 * cfg.reid_size_ratio, np.inf, cost)
+                cost = np.where(np.abs(ratio - 1) > cfg.reid_size_ratio, np.inf, cost)
             if cfg.w_appearance > 0:
                 d = appearance_distance(sl.app[ready], sl.app[old])
                 known = (sl.app_n[ready] >= 1)[:, None] & (sl.app_n[old] >= 1)[None] & np.isfinite(d)

@@ -9,7 +9,8 @@ import numpy as np
 
 
 class TrackStatus(str, Enum):
-    """Lifecycle of a track: ``new`` on its first frame, ``tracked`` while matched, ``lost`` while unmatched."""
+    """Lifecycle of a track: ``new`` on its first reported frame (once confirmed: see
+    ``TrackerConfig.confirm_frames``), ``tracked`` while matched, ``lost`` while unmatched."""
 
     NEW = "new"
     TRACKED = "tracked"
