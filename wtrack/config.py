@@ -80,8 +80,9 @@ class TrackerConfig:
     """Read ``alpha`` and ``min_track_score`` on the detector's own score scale: where the running median score of
     the candidates matched to confirmed tracks is below 0.6, both are scaled by median / 0.6 (at least 0.2), so a
     detector whose scores run low (a small model, hard footage: keypoint confidences of 0.4) still spawns people
-    (not in the paper: absolute thresholds there). Before any track is confirmed, the frame's best score stands in
-    for the median. The keypoint threshold is not scaled (scaling it cost 4 mm MPJPE at realistic noise)."""
+    (not in the paper: absolute thresholds there). Only candidates showing 70% of their keypoints count; until 10
+    matched scores are known, the upper quartile of each frame's best such candidate (from 5 frames on) stands in.
+    The keypoint threshold is not scaled (scaling it cost 4 mm MPJPE at realistic noise)."""
     confirm_frames: int = 3
     """A new track is tentative — not reported, no id — until matched in this many consecutive frames; unmatched
     once before that, it is dropped (1 = confirmed at once, as in the paper). At confirmation it is compared with
@@ -106,7 +107,8 @@ class TrackerConfig:
     associated and a dormant track is not re-identified, once the track's descriptor has seen 5 frames."""
     depth_order: bool = False
     """An occluded candidate (keypoints missing inside a nearer candidate's box) is not matched to a track predicted
-    in front of the track that matched the occluder: a person hidden by another stays behind them."""
+    in front of the track that matched the occluder: a person hidden by another stays behind them. Off by default:
+    on wtrack eval it changed nothing at realistic noise and added switches at heavy noise (docs/BENCHMARKS.md)."""
     gate: float = 0.5
     """Association gate on Eq. 4's cost, in units of the person's projected size."""
     adapt_size: bool = True
