@@ -202,12 +202,12 @@ def test_a_mostly_extrapolating_track_is_dropped():
 
 def test_a_detector_with_low_scores_still_spawns():
     """Keypoint confidences of 0.4 (a small model on hard footage): with score calibration the person is tracked
-    from frame 6 on (5 frames calibrate the scale, then two tentative frames); with the absolute thresholds
+    from frame 4 on (3 frames calibrate the scale, then two tentative frames); with the absolute thresholds
     (paper-style) never."""
     scene = make_scene([PersonSpec(1.7, (-1.0, 5.0), (1.0, 5.0), motion="walk")], 40, layout="coco17",
                        noise_px=2.0, seed=6)  # fmt: skip
     low = [Detections(d.keypoints, d.confidence * 0.42, d.layout, index=d.index) for d in scene.frames]
-    for cfg, want in ((TrackerConfig(), 34), (TrackerConfig(score_calibration=False), 0)):
+    for cfg, want in ((TrackerConfig(), 36), (TrackerConfig(score_calibration=False), 0)):
         tr = Tracker(scene.camera, cfg, layout="coco17")
         tracked = sum(1 for det in low for s in tr.update(det) if s.detection >= 0)
         assert (tracked >= want) if want else tracked == 0
@@ -321,3 +321,28 @@ def test_stature_keeps_an_id_from_someone_taller():
         for det in scene.frames:
             tr.update(det)
         assert tr.ids_issued == ids, (tall, tr.ids_issued)
+
+
+def test_a_dormant_track_follows_a_person_seen_in_part():
+    """A walker unseen for 15 frames (dormant after 5), then seen only from the waist up for 20 frames (a candidate
+    that can neither start nor re-identify a track: no hips), then whole: with the dormant tracks' second
+    association stage the track is followed through the partial frames under its id; without it
+    (``dormant_match_frames=0``) it is not reported until the person is whole again."""
+    scene = make_scene([PersonSpec(1.7, (-1.5, 5.0), (1.5, 5.0), motion="walk")], 70, layout="coco17",
+                       noise_px=1.0, seed=3)  # fmt: skip
+    upper = [i for i, n in enumerate(COCO) if not any(k in n for k in ("hip", "knee", "ankle"))]
+    frames = []
+    for f, d in enumerate(scene.frames):
+        if 20 <= f < 35:
+            d = Detections.empty(17, "coco17", index=f)
+        elif 35 <= f < 55:
+            conf = np.zeros_like(d.confidence)
+            conf[:, upper] = d.confidence[:, upper]
+            d = Detections(d.keypoints, conf, d.layout, index=f)
+        frames.append(d)
+    for cfg, followed in ((TrackerConfig(), True), (TrackerConfig(dormant_match_frames=0), False)):
+        tr = Tracker(scene.camera, cfg, layout="coco17")
+        reported = [{s.id for s in tr.update(det) if s.detection >= 0} for det in frames]
+        partial = sum(1 for r in reported[35:55] if r == {0})
+        assert (partial >= 18) if followed else partial == 0, (cfg.dormant_match_frames, partial)
+        assert reported[65] == {0}

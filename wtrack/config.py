@@ -69,6 +69,10 @@ class TrackerConfig:
     exported, predicted in 3D — so that a person who reappears after an occlusion or after leaving the view gets
     their id back (paper: 0). The default is 5 s at 30 fps (wtrack eval's leave scene: a walker out of view for
     3.5 s)."""
+    dormant_match_frames: int = 60
+    """For this many frames after turning dormant, a track is also associated (after the reported tracks, with a
+    widening gate) with the candidates left, including partial ones that cannot start or re-identify a track — a
+    person seen only in part behind an occluder (0: dormant tracks come back only by re-identification)."""
     reid_distance: float = 1.0
     """Re-identification gate [m]: how far on the floor a reappearing person may be from where the dormant track
     would be had it walked on (or stopped) since last seen; it widens by 2 cm per unseen frame, up to 3 m."""
@@ -81,7 +85,7 @@ class TrackerConfig:
     the candidates matched to confirmed tracks is below 0.6, both are scaled by median / 0.6 (at least 0.2), so a
     detector whose scores run low (a small model, hard footage: keypoint confidences of 0.4) still spawns people
     (not in the paper: absolute thresholds there). Only candidates showing 70% of their keypoints count; until 10
-    matched scores are known, the upper quartile of each frame's best such candidate (from 5 frames on) stands in.
+    matched scores are known, the upper quartile of each frame's best such candidate (from 3 frames on) stands in.
     The keypoint threshold is not scaled (scaling it cost 4 mm MPJPE at realistic noise)."""
     confirm_frames: int = 3
     """A new track is tentative — not reported, no id — until matched in this many consecutive frames; unmatched
@@ -163,6 +167,7 @@ class TrackerConfig:
             "alpha": 0 <= self.alpha <= 1,
             "max_age": self.max_age >= 0,
             "reid_frames": self.reid_frames >= 0,
+            "dormant_match_frames": self.dormant_match_frames >= 0,
             "confirm_frames": self.confirm_frames >= 1,
             "min_reid_hits": self.min_reid_hits >= 0,
             "min_hit_ratio": 0 <= self.min_hit_ratio <= 1,
@@ -205,6 +210,7 @@ class TrackerConfig:
             alpha=0.5,
             max_age=0,
             reid_frames=0,
+            dormant_match_frames=0,
             score_calibration=False,
             confirm_frames=1,
             min_reid_hits=0,

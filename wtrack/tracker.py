@@ -132,12 +132,31 @@ WHOLE_FRACTION = 0.7
 """Only candidates showing this fraction of their keypoints calibrate the score scale: a person half in view or half
 hidden scores low for that reason, not for the detector's."""
 
+DORMANT_GATE_GROWTH = 0.03
+"""Per frame unseen beyond ``max_age``, a dormant track's association gate widens by this fraction (up to 3×): the
+longer unseen, the further the person may be from the prediction."""
+
 MIN_SCORE_SCALE = 0.2
 """The score thresholds are never scaled below this: α = 0.5 stays ≥ 0.1, under which scores are noise for any
 detector."""
 
 HYPOTHESIS_MARGIN = 0.05
 """A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
+
+
+def _subset(cand: Candidates, cols: np.ndarray) -> Candidates:
+    """The candidates ``cols`` of ``cand`` (occluder indices renumbered, -1 where the occluder is not among them)."""
+    if len(cols) == len(cand) and np.array_equal(cols, np.arange(len(cand))):
+        return cand
+    occ = None
+    if cand.occluder is not None:
+        where = np.full(len(cand), -1, dtype=np.int64)
+        where[cols] = np.arange(len(cols))
+        o = cand.occluder[cols]
+        occ = np.where(o >= 0, where[np.maximum(o, 0)], -1)
+    pick = lambda a: None if a is None else a[cols]  # noqa: E731
+    return Candidates(cand.px[cols], cand.conf[cols], cand.vis_w[cols], cand.score[cols], cand.extent[cols],
+                      cand.source[cols], pick(cand.sizes), pick(cand.appearance), occ)  # fmt: skip
 
 
 def occluders(lo: np.ndarray, hi: np.ndarray, visible: np.ndarray) -> np.ndarray:
@@ -336,24 +355,32 @@ class Tracker:
         cfg, cand = self.config, frame.candidates
         matches = np.zeros((0, 2), dtype=np.int64)
         unmatched = list(range(len(cand)))
-        dormant = frame.live[self.slots.time_since_update[frame.live] > cfg.max_age]
-        live = frame.live[self.slots.time_since_update[frame.live] <= cfg.max_age]
-        if len(live):
+        reacquired = np.zeros(0, dtype=np.int64)
+        tsu = self.slots.time_since_update[frame.live]
+        live = frame.live[tsu <= cfg.max_age]
+        recent = frame.live[(tsu > cfg.max_age) & (tsu <= cfg.max_age + cfg.dormant_match_frames)]
+        dormant = frame.live[tsu > cfg.max_age]
+        if len(frame.live):
             (frame.pred_px,) = self.transfer.get(self.data.kp_px)
-            root_z = np.maximum(frame.pred[live, 2], 0.1)
-            track_px = self.camera.focal * self.slots.size[live] / root_z
-            cost = association_cost(frame.pred_px[live], track_px, cand.px, cand.conf)
-            gate_cost = cost.copy()
-            cost = self._appearance_cost(cost, live, cand)
-            cost = self._depth_order(cost, gate_cost, live, frame.pred, cand)
-            # The gate bounds Eq. 4's cost alone: the appearance term ranks, it does not widen the gate.
-            cost = np.where(gate_cost <= cfg.gate, cost, np.inf)
-            pairs, unmatched, _ = associate(cost, cfg.gate + cfg.w_appearance)
-            pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
-            # A matched candidate with a very low score counts as a miss (paper §4.3).
-            ok = cand.score[pairs[:, 1]] >= cfg.min_track_score * self._score_scale
-            matches = np.stack([live[pairs[ok, 0]], pairs[ok, 1]], axis=1)
-            unmatched = sorted(set(unmatched) | set(pairs[~ok, 1].tolist()))
+        # A matching cascade: reported tracks first, against every candidate; then tracks dormant for a short while,
+        # against the candidates left, their gate widening with the time unseen — so a person seen only in part
+        # (their head above an occluder) is followed through an occlusion, but never takes a candidate a reported
+        # track explains.
+        if len(live):
+            matches, unmatched = self._match(live, cand, np.arange(len(cand)), frame.pred, [frame.pred_px], 1.0)
+        # Stage two takes only the partial candidates (no torso to place a track by): a whole one goes to
+        # re-identification, which restarts the track from a placed pose (measured better: a walker back after
+        # 1.5 s, 17.9 against 24.1 mm over the frames after the gap).
+        partial = sorted(set(unmatched) - set(self._spawnable(cand, unmatched).tolist()))
+        if len(recent) and partial:
+            # (A second hypothesis, the person walking on as when last seen, was tried: on wtrack eval's return scene
+            # it matched a false candidate to the dormant walker, who then came back under a new id.)
+            widen = np.minimum(1.0 + DORMANT_GATE_GROWTH * (self.slots.time_since_update[recent] - cfg.max_age), 3.0)
+            more, _ = self._match(recent, cand, np.array(partial), frame.pred, [frame.pred_px], widen)
+            unmatched = sorted(set(unmatched) - set(more[:, 1].tolist()))
+            matches = np.concatenate([matches, more])
+            reacquired = more[:, 0]
+            dormant = dormant[~np.isin(dormant, more[:, 0])]
         revived = np.array(self._revive(cand, unmatched, dormant), dtype=np.int64).reshape(-1, 2)
         unmatched = [m for m in unmatched if m not in set(revived[:, 1].tolist())]
         new = np.array(self._spawn(cand, unmatched), dtype=np.int64).reshape(-1, 2)
@@ -382,7 +409,11 @@ class Tracker:
         frame.w[solved] = cand.conf[m_idx]
         sigma[solved] = np.maximum(cfg.sigma_fraction * cand.extent[m_idx], 1.0)
         frame.sigma = sigma
-        sigma_start = np.where(fresh, sigma * cfg.sigma_anneal_new, sigma)
+        # A dormant track matched again (by the widened gate) starts with σ annealed as a new track does: its
+        # keypoints may be further from the prediction than the robust fit term reaches at σ.
+        anneal = fresh.copy()
+        anneal[reacquired] = True
+        sigma_start = np.where(anneal, sigma * cfg.sigma_anneal_new, sigma)
         smooth = np.where(self.slots.hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(fresh[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
         inp, put = self.data.inputs, self.transfer.put
@@ -551,11 +582,37 @@ class Tracker:
         return np.append(n, -n @ self.camera.t)
 
     # ---- identity: appearance, depth order, detector scale, confirmation, pruning and merging --------------------
+    def _match(self, tracks: np.ndarray, cand: Candidates, cols: np.ndarray, pred: np.ndarray,
+               pred_px: list[np.ndarray], widen: float | np.ndarray) -> tuple[np.ndarray, list[int]]:  # fmt: skip
+        """Associate ``tracks`` (slots) with candidates ``cols`` by Eq. 4 on the prediction (the best of the
+        projected predictions ``pred_px``, each [S, K, 2]: hypotheses of where the person is), the appearance cue
+        and (as an option) depth order; the gate times ``widen`` (per track). Returns (slot, candidate) matches
+        [n, 2] and the candidates left unmatched (a matched candidate scoring below ``min_track_score`` counts as a
+        miss, paper §4.3)."""
+        cfg = self.config
+        root_z = np.maximum(pred[tracks, 2], 0.1)
+        track_px = self.camera.focal * self.slots.size[tracks] / root_z
+        sub = _subset(cand, cols)
+        cost = np.min([association_cost(p[tracks], track_px, sub.px, sub.conf) for p in pred_px], axis=0)
+        gate_cost = cost / np.broadcast_to(np.asarray(widen, dtype=float), (len(tracks),))[:, None]
+        cost = self._appearance_cost(gate_cost.copy(), tracks, sub)
+        cost = self._depth_order(cost, gate_cost, tracks, pred, sub)
+        if np.any(np.asarray(widen) != 1.0):
+            cost = self._stature_veto(cost, tracks, sub)
+        # The gate bounds Eq. 4's cost alone: the appearance term ranks, it does not widen the gate.
+        cost = np.where(gate_cost <= cfg.gate, cost, np.inf)
+        pairs, unmatched, _ = associate(cost, cfg.gate + cfg.w_appearance)
+        pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+        ok = sub.score[pairs[:, 1]] >= cfg.min_track_score * self._score_scale
+        matches = np.stack([tracks[pairs[ok, 0]], cols[pairs[ok, 1]]], axis=1)
+        left = sorted(set(cols[unmatched].tolist()) | set(cols[pairs[~ok, 1]].tolist()))
+        return matches, left
+
     def _detector_scale(self, score: np.ndarray) -> float:
         """The factor on the score thresholds for this detector's score scale (``TrackerConfig.score_calibration``):
         the running median score of (mostly visible, WHOLE_FRACTION) candidates matched to confirmed tracks over
         REFERENCE_SCORE, capped at 1 (and at least MIN_SCORE_SCALE). Until 10 such scores are known, the upper
-        quartile of the best mostly visible candidate's score of each of the last 30 frames stands in, once 5
+        quartile of the best mostly visible candidate's score of each of the last 30 frames stands in, once 3
         frames had one. ``score``: the frame's mostly visible candidates' scores."""
         if not self.config.score_calibration:
             return 1.0
@@ -563,7 +620,7 @@ class Tracker:
             self._frame_best.append(float(score.max()))
         if len(self._scores) >= 10:
             ref = float(np.median(self._scores))
-        elif len(self._frame_best) >= 5:
+        elif len(self._frame_best) >= 3:
             ref = float(np.percentile(self._frame_best, 75))
         else:
             return 1.0
@@ -614,6 +671,17 @@ class Tracker:
             front[u] = True  # nor to the occluder's own track
             cost[front, m] = np.inf
         return cost
+
+    def _stature_veto(self, cost: np.ndarray, tracks: np.ndarray, cand: Candidates) -> np.ndarray:
+        """Under a floor: infinite cost where a candidate's ground-plane stature differs from the track's size by
+        more than ``reid_size_ratio`` (someone else), as for re-identification."""
+        if not self.camera.has_extrinsics:
+            return cost
+        skel, sl = self.skeleton, self.slots
+        stature = size_from_ground(self.camera, cand.px, cand.vis_w, self.roles, skel.size_default,
+                                   (skel.size_min, skel.size_max))  # fmt: skip
+        differs = np.abs(stature[None] / sl.size[tracks][:, None] - 1) > self.config.reid_size_ratio
+        return np.where(differs & np.isfinite(stature)[None], np.inf, cost)
 
     def _prune(self, lost: np.ndarray) -> None:
         """Delete tracks unlikely to be a person: one matched in fewer than ``min_reid_hits`` frames when it turns
