@@ -125,23 +125,46 @@ class HumanoidMap:
         return local @ BODY_TO_UNITY.T
 
 
+def _shepperd_forms() -> tuple[np.ndarray, np.ndarray]:
+    """Shepperd's four candidate (unnormalised) quaternions (x, y, z, w) of a rotation matrix as one linear map of
+    its nine entries plus a constant: (W [16, 9], c [16]), candidate i's components at rows 4i..4i+3."""
+    W, c = np.zeros((4, 4, 9)), np.zeros((4, 4))
+    e = lambda r, k: 3 * r + k  # noqa: E731  (the index of m[r, k] among the nine)
+    # Candidate 0 (trace largest): (m21 - m12, m02 - m20, m10 - m01, 1 + m00 + m11 + m22).
+    W[0, 0, [e(2, 1), e(1, 2)]] = 1, -1
+    W[0, 1, [e(0, 2), e(2, 0)]] = 1, -1
+    W[0, 2, [e(1, 0), e(0, 1)]] = 1, -1
+    W[0, 3, [e(0, 0), e(1, 1), e(2, 2)]], c[0, 3] = 1, 1
+    # Candidate 1 (m00 largest): (1 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12).
+    W[1, 0, [e(0, 0), e(1, 1), e(2, 2)]], c[1, 0] = (1, -1, -1), 1
+    W[1, 1, [e(0, 1), e(1, 0)]] = 1
+    W[1, 2, [e(0, 2), e(2, 0)]] = 1
+    W[1, 3, [e(2, 1), e(1, 2)]] = 1, -1
+    # Candidate 2 (m11 largest): (m01 + m10, 1 - m00 + m11 - m22, m12 + m21, m02 - m20).
+    W[2, 0, [e(0, 1), e(1, 0)]] = 1
+    W[2, 1, [e(0, 0), e(1, 1), e(2, 2)]], c[2, 1] = (-1, 1, -1), 1
+    W[2, 2, [e(1, 2), e(2, 1)]] = 1
+    W[2, 3, [e(0, 2), e(2, 0)]] = 1, -1
+    # Candidate 3 (m22 largest): (m02 + m20, m12 + m21, 1 - m00 - m11 + m22, m10 - m01).
+    W[3, 0, [e(0, 2), e(2, 0)]] = 1
+    W[3, 1, [e(1, 2), e(2, 1)]] = 1
+    W[3, 2, [e(0, 0), e(1, 1), e(2, 2)]], c[3, 2] = (-1, -1, 1), 1
+    W[3, 3, [e(1, 0), e(0, 1)]] = 1, -1
+    return W.reshape(16, 9), c.reshape(16)
+
+
+_SHEPPERD_W, _SHEPPERD_C = _shepperd_forms()
+
+
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions (x, y, z, w), w ≥ 0, of rotation matrices [..., 3, 3] (Shepperd's method, vectorised: a
-    tenth of scipy's per-call overhead for a frame's few dozen bones)."""
+    """Unit quaternions (x, y, z, w), w ≥ 0, of rotation matrices [..., 3, 3] (Shepperd's method, vectorised as one
+    matrix product for the four candidate forms: a frame's few dozen bones in tens of microseconds)."""
     m = np.asarray(m, dtype=np.float64)
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    # Four candidate forms, each well conditioned where its diagonal term is the largest.
-    cand = np.stack([
-        np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1],
-                  1.0 + m00 + m11 + m22], -1),
-        np.stack([1.0 + m00 - m11 - m22, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0],
-                  m[..., 2, 1] - m[..., 1, 2]], -1),
-        np.stack([m[..., 0, 1] + m[..., 1, 0], 1.0 - m00 + m11 - m22, m[..., 1, 2] + m[..., 2, 1],
-                  m[..., 0, 2] - m[..., 2, 0]], -1),
-        np.stack([m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1.0 - m00 - m11 + m22,
-                  m[..., 1, 0] - m[..., 0, 1]], -1),
-    ], -2)  # fmt: skip
-    pick = np.argmax(np.stack([m00 + m11 + m22, m00, m11, m22], -1), axis=-1)
+    flat = m.reshape(m.shape[:-2] + (9,))
+    cand = (flat @ _SHEPPERD_W.T + _SHEPPERD_C).reshape(m.shape[:-2] + (4, 4))
+    # Each form is well conditioned where its diagonal term (trace, m00, m11, m22) is the largest.
+    diag = flat[..., [0, 4, 8]]
+    pick = np.argmax(np.concatenate([diag.sum(-1, keepdims=True), diag], -1), axis=-1)
     q = np.take_along_axis(cand, pick[..., None, None], axis=-2)[..., 0, :]
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., 3:4] < 0, -q, q)
@@ -169,16 +192,39 @@ def bundle(names: list[str], local_rot: np.ndarray, local_pos: np.ndarray, hips:
 
 
 def _bundle(names: list[str], quats: np.ndarray, local_pos: np.ndarray, hips: np.ndarray, t: float) -> bytes:
-    """:func:`bundle` from the bones' quaternions (x, y, z, w), [B, 4]."""
+    """:func:`bundle` from the bones' quaternions (x, y, z, w), [B, 4]: the bundle's constant bytes (a template per
+    bone list) with the frame's floats written into their places as big-endian float32, as OSC has them."""
+    template, t_at, bone_at = _template(tuple(names))
+    floats = np.concatenate([local_pos, quats], axis=1)
+    floats[0, :3] = hips
+    buf = template.copy()
+    buf[t_at : t_at + 4] = np.array([t], dtype=">f4").view(np.uint8)
+    buf[bone_at] = floats.astype(">f4").view(np.uint8).reshape(len(names), 28)
+    return buf.tobytes()
+
+
+@functools.lru_cache(maxsize=8)
+def _template(names: tuple[str, ...]) -> tuple[np.ndarray, int, np.ndarray]:
+    """A bundle of ``names``' bones with zero floats (uint8), where the time's float starts, and each bone's 28
+    float bytes' positions [B, 28] — the messages as python-osc encodes them."""
     msgs = [
         _head("/VMC/Ext/OK", "i") + osc_types.write_int(1),
-        _message(_head("/VMC/Ext/T", "f"), (t,)),
+        _message(_head("/VMC/Ext/T", "f"), (0.0,)),
         _message(_head("/VMC/Ext/Root/Pos", "sfffffff", "root"), (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
     ]
-    for k, name in enumerate(names):
-        p = hips if k == 0 else local_pos[k]
-        msgs.append(_message(_head("/VMC/Ext/Bone/Pos", "sfffffff", name), (*p, *quats[k])))
-    return b"#bundle\x00" + osc_types.write_date(IMMEDIATELY) + b"".join(osc_types.write_int(len(m)) + m for m in msgs)
+    heads = [_head("/VMC/Ext/Bone/Pos", "sfffffff", name) for name in names]
+    msgs += [h + bytes(28) for h in heads]
+    out = b"#bundle\x00" + osc_types.write_date(IMMEDIATELY)
+    t_at, bone_at = 0, []
+    for k, m in enumerate(msgs):
+        out += osc_types.write_int(len(m))
+        if k == 1:
+            t_at = len(out) + len(m) - 4
+        if k >= 3:
+            bone_at.append(len(out) + len(heads[k - 3]))
+        out += m
+    at = np.array(bone_at)[:, None] + np.arange(28)[None]
+    return np.frombuffer(out, np.uint8).copy(), t_at, at
 
 
 class VMCSender:

@@ -64,7 +64,6 @@ class LiveServer:
         self._pending: collections.deque = collections.deque(maxlen=32)  # 1 s at 30 fps
         self._clients: set = set()
         self._loop = asyncio.new_event_loop()
-        self._wake: asyncio.Event | None = None
         self._started = threading.Event()
         self._error: BaseException | None = None
         self._stop: asyncio.Future | None = None
@@ -129,8 +128,10 @@ class LiveServer:
 
     # ---- the server's thread ----------------------------------------------------------------------------------
     def _wake_up(self) -> None:
-        if self._wake is not None:
-            self._wake.set()
+        # Called in the server's loop for each frame queued: sending there and then (the frames are written to the
+        # connections' transports, no task per frame) costs a fraction of waking a waiting task through an Event.
+        if self._stop is not None and not self._stop.done():
+            self._flush()
 
     def _run(self) -> None:
         asyncio.set_event_loop(self._loop)
@@ -143,7 +144,6 @@ class LiveServer:
             self._loop.close()
 
     async def _main(self) -> None:
-        self._wake = asyncio.Event()
         self._stop = self._loop.create_future()
         server = await self._serve(
             self._client,
@@ -158,12 +158,7 @@ class LiveServer:
         self.port = server.sockets[0].getsockname()[1]
         self._started.set()
         async with server:
-            while not self._stop.done():
-                waiter = asyncio.ensure_future(self._wake.wait())
-                await asyncio.wait([waiter, self._stop], return_when=asyncio.FIRST_COMPLETED)
-                waiter.cancel()
-                self._wake.clear()
-                self._flush()
+            await self._stop
             self._flush()
             for c in list(self._clients):
                 await c.close()
