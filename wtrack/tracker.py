@@ -134,7 +134,8 @@ hidden scores low for that reason, not for the detector's."""
 
 DORMANT_GATE_GROWTH = 0.03
 """Per frame unseen beyond ``max_age``, a dormant track's association gate widens by this fraction (up to 3×): the
-longer unseen, the further the person may be from the prediction."""
+longer unseen, the further the person may be from the prediction. 0.05-0.12 were tried: no more coverage on wtrack
+eval's hide scene at heavy noise (85-86%), and a switch there at 0.05 and 0.12."""
 
 MIN_SCORE_SCALE = 0.2
 """The score thresholds are never scaled below this: α = 0.5 stays ≥ 0.1, under which scores are noise for any
@@ -368,21 +369,20 @@ class Tracker:
         # track explains.
         if len(live):
             matches, unmatched = self._match(live, cand, np.arange(len(cand)), frame.pred, [frame.pred_px], 1.0)
-        # Stage two takes only the partial candidates (no torso to place a track by): a whole one goes to
-        # re-identification, which restarts the track from a placed pose (measured better: a walker back after
-        # 1.5 s, 17.9 against 24.1 mm over the frames after the gap).
-        partial = sorted(set(unmatched) - set(self._spawnable(cand, unmatched).tolist()))
-        if len(recent) and partial:
+        # Whole candidates (a torso to place a track by) go to re-identification first, which restarts a dormant
+        # track from a placed pose (measured better than stage two's warm start: a walker back after 1.5 s, 17.9
+        # against 24.1 mm over the frames after the gap); stage two then takes what is left — partial candidates,
+        # and whole ones re-identification placed too far (a partly hidden person's torso misjudges the depth).
+        revived = np.array(self._revive(cand, unmatched, dormant), dtype=np.int64).reshape(-1, 2)
+        unmatched = [m for m in unmatched if m not in set(revived[:, 1].tolist())]
+        recent = recent[~np.isin(recent, revived[:, 0])]
+        if len(recent) and unmatched:
             # (A second hypothesis, the person walking on as when last seen, was tried: on wtrack eval's return scene
             # it matched a false candidate to the dormant walker, who then came back under a new id.)
             widen = np.minimum(1.0 + DORMANT_GATE_GROWTH * (self.slots.time_since_update[recent] - cfg.max_age), 3.0)
-            more, _ = self._match(recent, cand, np.array(partial), frame.pred, [frame.pred_px], widen)
-            unmatched = sorted(set(unmatched) - set(more[:, 1].tolist()))
+            more, unmatched = self._match(recent, cand, np.array(unmatched), frame.pred, [frame.pred_px], widen)
             matches = np.concatenate([matches, more])
             reacquired = more[:, 0]
-            dormant = dormant[~np.isin(dormant, more[:, 0])]
-        revived = np.array(self._revive(cand, unmatched, dormant), dtype=np.int64).reshape(-1, 2)
-        unmatched = [m for m in unmatched if m not in set(revived[:, 1].tolist())]
         new = np.array(self._spawn(cand, unmatched), dtype=np.int64).reshape(-1, 2)
         hyp = self._hypotheses(new)
         new = np.concatenate([new, hyp[:, [1, 2]]]) if len(hyp) else new
