@@ -511,6 +511,10 @@ def cmd_batch(args) -> int:
     from .io.keypoints import open_keypoints
     from .record import Recording
 
+    if args.ray is not None:
+        return _batch_on_ray(args)
+    if args.model:
+        raise UsageError("--model is for video inputs, which batch takes with --ray only")
     seqs = [open_keypoints(p) for p in args.keypoints]
     layouts = {s.layout for s in seqs}
     if len(layouts) != 1:
@@ -575,6 +579,46 @@ def cmd_batch(args) -> int:
     print(f"{len(seqs)} sequences, {frames} frame steps, {person_frames} person-frames in {dt:.2f} s "
           f"({rate:,.0f} person-frames/s); wrote {written} outputs into {out_dir}")  # fmt: skip
     return 0
+
+
+def _batch_on_ray(args) -> int:
+    """``wtrack batch --ray [ADDRESS]``: one Ray task per input (keypoints or, with --model, videos)."""
+    from . import raybatch
+
+    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    unknown = [f for f in formats if f not in raybatch.EXTENSIONS]
+    if unknown or not formats:
+        raise UsageError(f"--formats {args.formats}: choose from json, usd, gltf, fbx, bvh (comma-separated)")
+    names = [Path(p).stem or Path(p).name for p in args.keypoints]
+    if len(set(names)) != len(names):
+        raise UsageError("two inputs share a name; their result files would collide")
+    for p in args.keypoints:
+        if not Path(p).exists():
+            raise UsageError(f"{p}: no such file or folder")
+    if args.model and not Path(args.model).is_file():
+        raise UsageError(f"--model {args.model}: no such file")
+    common = []
+    for flag, value in (("--camera", args.camera), ("--fov", args.fov), ("--size", args.size), ("--fps", args.fps),
+                        ("--height", args.height), ("--device", args.device), ("--preset", args.preset),
+                        ("--skeleton", args.skeleton), ("--min-track-frames", args.min_track_frames),
+                        ("--ids", args.ids), ("--frames", args.frames)):  # fmt: skip
+        if value is not None:
+            common += [flag, str(value)]
+    for item in args.set or []:
+        common += ["--set", item]
+    out_dir = Path(args.out_dir)
+    address = None if args.ray == "local" else args.ray
+    t = time.perf_counter()
+    results = raybatch.run(list(args.keypoints), names, out_dir, formats, common, address=address,
+                           model=args.model, gpu=str(args.device).startswith("cuda"),
+                           progress=lambda line: print(line, flush=True))  # fmt: skip
+    failed = [r for r in results if r.status == "failed"]
+    counts = {k: sum(r.status == k for r in results) for k in ("done", "skipped", "failed")}
+    print(f"{len(results)} inputs on Ray in {time.perf_counter() - t:.1f} s: {counts['done']} done, "
+          f"{counts['skipped']} skipped (complete), {counts['failed']} failed; outputs in {out_dir}")  # fmt: skip
+    for r in failed:
+        print(f"wtrack: error: {r.name}: {r.message}", file=sys.stderr)
+    return EXIT_BAD_INPUT if failed else 0
 
 
 def cmd_models(args) -> int:
@@ -737,6 +781,15 @@ def build_parser() -> argparse.ArgumentParser:
         "(default json)",
     )
     _add_selection(b)
+    b.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="one Ray task per input: a local cluster on this machine, or the one at ADDRESS (needs wtrack[ray]); "
+        "inputs whose outputs are complete are skipped, a failing input does not stop the others",
+    )
+    b.add_argument("--model", metavar="ONNX", help="with --ray: the pose model for video inputs")
     b.set_defaults(func=cmd_batch)
 
     e = sub.add_parser("eval", help="accuracy on motion-capture scenes, configurations side by side")
