@@ -7,7 +7,9 @@ does not stop the others; progress is printed as inputs done / total. Without ``
 (``wtrack batch`` tracks keypoint inputs side by side in one process).
 
 Ray is an optional extra (``pip install "wtrack[ray]"``): ``--ray`` starts a local cluster on this machine's cores,
-``--ray ADDRESS`` joins an existing one (``ray://host:10001`` or ``host:6379``).
+``--ray ADDRESS`` joins an existing one (``ray://host:10001`` or ``host:6379``). On a cluster of several machines,
+each needs wtrack installed, and the inputs, the model and the output folder must be reachable at the same paths
+from every worker (a shared file system): tasks read and write files, nothing is shipped through Ray.
 """
 
 from __future__ import annotations
