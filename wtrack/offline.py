@@ -243,6 +243,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                 joints_cam=joints[n].copy(),
                 joints_world=cam.cam_to_world(joints[n]) if cam.has_extrinsics else None,
                 keypoints_2d=kp[n].copy(),
+                joint_quats=None,  # the refined pose's orientations are not computed here
                 residuals=res if old.status != TrackStatus.LOST else old.residuals,
             )
     return out_states

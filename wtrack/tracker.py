@@ -430,8 +430,8 @@ class Tracker:
         cfg, sl = self.config, self.slots
         solve = frame.solve
         d = self.data
-        dof, joints, kp, energy = (a.astype(np.float64) for a in self.transfer.get(d.dof, d.kin.joint_pos, d.kp_px,
-                                                                                   d.energy))  # fmt: skip
+        dof, joints, kp, energy, quats = (a.astype(np.float64) for a in self.transfer.get(
+            d.dof, d.kin.joint_pos, d.kp_px, d.energy, d.kin.joint_rot))  # fmt: skip
         if frame.hypotheses is not None and len(frame.hypotheses):
             # A new track keeps whichever start explained its keypoints best; the hypothesis slots are free again.
             wsum = frame.w.sum(1)
@@ -439,7 +439,7 @@ class Tracker:
                 # Only a clearly better fit wins: where both explain the keypoints alike the depth is truly
                 # ambiguous, and the standing start is the likelier (measured on wtrack eval).
                 if energy[h] > energy[s_] + HYPOTHESIS_MARGIN * wsum[s_]:
-                    dof[s_], joints[s_], kp[s_], energy[s_] = dof[h], joints[h], kp[h], energy[h]
+                    dof[s_], joints[s_], kp[s_], energy[s_], quats[s_] = dof[h], joints[h], kp[h], energy[h], quats[h]
             h = frame.hypotheses[:, 1]
             solve = solve.copy()
             solve[h] = False
@@ -510,6 +510,7 @@ class Tracker:
                     detection=det_index,
                     root_base=sl.base[s].copy(),
                     stature=float(self.skeleton.stature(sl.size[s], sl.hist1[s])),
+                    joint_quats=quats[s].copy() if frame.pred_px is not None or solve[s] else None,
                 )
             )
         out.sort(key=lambda p: p.id)

@@ -117,6 +117,10 @@ class PersonState:
     stature: float | None = None
     """The personalised skeleton's height at rest [m]: ``size`` with the track's segment scales applied (a person
     whose legs were fitted 5% longer than the table's is that much taller); None where not computed."""
+    joint_quats: np.ndarray | None = None
+    """Joint orientations (body → camera) as unit quaternions (x, y, z, w), [J, 4], from the solve's own forward
+    kinematics (float32 precision), so that live outputs need not recompute them; None where not available (refined
+    offline states)."""
 
     @property
     def height(self) -> float:

@@ -34,7 +34,7 @@ from pythonosc.parsing import osc_types
 from scipy.spatial.transform import Rotation
 
 from ..record import stage_transform
-from ..skeleton import Skeleton
+from ..skeleton import Skeleton, quat_to_matrix
 from ..types import PersonState
 
 HUMANOID_BONES = {
@@ -286,8 +286,11 @@ class VMCSender:
             return []
         A, b = stage_transform(camera)
         dof = np.stack([s.dof for _, s in slotted])
-        # All people in one batched FK (rotations only; the hips' position is the root translation).
-        rot = self.skeleton.joint_rotations(dof, np.stack([s.root_base for _, s in slotted]))
+        if all(s.joint_quats is not None for _, s in slotted):
+            # The solve's own joint orientations: no FK here.
+            rot = quat_to_matrix(np.stack([s.joint_quats for _, s in slotted]))
+        else:  # all people in one batched FK (rotations only; the hips' position is the root translation)
+            rot = self.skeleton.joint_rotations(dof, np.stack([s.root_base for _, s in slotted]))
         world = A @ rot
         hips = (dof[:, :3] @ A.T + b) @ WORLD_TO_UNITY.T
         local = self.map.local_rotations(self.map.unity_rotations(world))

@@ -67,6 +67,7 @@ class LiveServer:
         self._started = threading.Event()
         self._error: BaseException | None = None
         self._stop: asyncio.Future | None = None
+        self._wake_queued = False  # a wake-up is on its way to the loop (frames queued meanwhile ride along)
         self.host, self.port = host, port
         self._thread = threading.Thread(target=self._run, name="wtrack-live", daemon=True)
         self._thread.start()
@@ -115,6 +116,9 @@ class LiveServer:
         if len(self._pending) == self._pending.maxlen:
             self.dropped += 1
         self._pending.append(item)
+        if self._wake_queued:  # the loop has not run the last wake-up yet: it will send this frame too
+            return
+        self._wake_queued = True
         try:
             self._loop.call_soon_threadsafe(self._wake_up)
         except RuntimeError:  # closed in between
@@ -128,6 +132,7 @@ class LiveServer:
 
     # ---- the server's thread ----------------------------------------------------------------------------------
     def _wake_up(self) -> None:
+        self._wake_queued = False
         # Called in the server's loop for each frame queued: sending there and then (the frames are written to the
         # connections' transports, no task per frame) costs a fraction of waking a waiting task through an Event.
         if self._stop is not None and not self._stop.done():
