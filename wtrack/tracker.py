@@ -627,22 +627,42 @@ class Tracker:
             return 1.0
         return float(np.clip(ref / REFERENCE_SCORE, MIN_SCORE_SCALE, 1.0))
 
-    def _appearance_cost(self, cost: np.ndarray, slots: np.ndarray, cand: Candidates,
-                         cols: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
-        """``cost`` [T, M] of tracks ``slots`` against candidates (``cols`` of them, or all) with the appearance cue:
-        w_appearance × the descriptor distance added (a track or candidate without one: the typical distance of
-        one person to themselves, 0.25, so that neither side is favoured), infinite above the veto once the track's
-        descriptor has averaged 5 frames."""
-        cfg = self.config
-        if cand.appearance is None or cfg.w_appearance <= 0 or not len(slots):
+    def _appearance_cost(self, cost: np.ndarray, slots: np.ndarray, cand: Candidates) -> np.ndarray:
+        """``cost`` [T, M] of tracks ``slots`` against candidates ``cand`` with the appearance cue
+        (:meth:`_with_appearance`; the veto once the track's descriptor has averaged 5 frames)."""
+        if cand.appearance is None or self.config.w_appearance <= 0 or not len(slots):
             return cost
-        app = cand.appearance if cols is None else cand.appearance[cols]
         sl = self.slots
-        d = appearance_distance(sl.app[slots], app)
+        d = appearance_distance(sl.app[slots], cand.appearance)
         known = (sl.app_n[slots] >= 1)[:, None] & np.isfinite(d)
+        return self._with_appearance(cost, d, known, (sl.app_n[slots] >= 5)[:, None])
+
+    def _with_appearance(self, cost: np.ndarray, d: np.ndarray, known: np.ndarray, mature: np.ndarray) -> np.ndarray:
+        """``cost`` plus w_appearance × the descriptor distance ``d`` where ``known`` (elsewhere the typical distance
+        of one person to themselves, 0.25, so that neither side is favoured); infinite where ``known``, ``mature``
+        (the descriptor has averaged enough frames to be trusted) and ``d`` is above the veto."""
+        cfg = self.config
         out = cost + cfg.w_appearance * np.where(known, d, 0.25)
-        veto = (sl.app_n[slots] >= 5)[:, None] & np.isfinite(d) & (d > cfg.appearance_veto)
-        return np.where(veto, np.inf, out)
+        return np.where(known & mature & (d > cfg.appearance_veto), np.inf, out)
+
+    def _expected(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where lost tracks' people would be now [m] (camera frame), [n, 3] each: had they walked on as when last
+        seen, or had they stopped there."""
+        sl = self.slots
+        unseen = sl.time_since_update[slots].astype(float)[:, None]
+        return sl.loss_root[slots] + sl.loss_vel[slots] * unseen, sl.loss_root[slots]
+
+    def _floor_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Distance [m] between camera-frame points ``a`` and ``b`` (broadcast, [..., 3]) on the floor, or in the
+        camera's horizontal plane (x, z) without one."""
+        cam = self.camera
+        if cam.has_extrinsics:
+            return np.linalg.norm(cam.cam_to_world(a)[..., :2] - cam.cam_to_world(b)[..., :2], axis=-1)
+        return np.linalg.norm((a - b)[..., [0, 2]], axis=-1)
+
+    def _reid_gate(self, slots: np.ndarray) -> np.ndarray:
+        """Re-identification gates [m] of lost tracks: ``reid_distance``, widening by 2 cm per unseen frame, ≤ 3 m."""
+        return np.minimum(self.config.reid_distance + 0.02 * self.slots.time_since_update[slots], 3.0)
 
     def _depth_order(self, cost: np.ndarray, gate_cost: np.ndarray, live: np.ndarray, pred: np.ndarray,
                      cand: Candidates) -> np.ndarray:  # fmt: skip
@@ -700,18 +720,17 @@ class Tracker:
         if cand.appearance is None:
             return
         sl = self.slots
-        involved = self._occlusion_involved(cand)
-        for s in np.nonzero(solve & (sl.id >= 0))[0]:
-            m = det_of_slot[s]
-            if m < 0 or involved[m]:
-                continue
-            new = cand.appearance[m].reshape(PARTS, PART_BINS)
-            old = sl.app[s].reshape(PARTS, PART_BINS)
-            shown, had = new.sum(1) > 0, old.sum(1) > 0
-            rate = max(1.0 / (sl.app_n[s] + 1), 0.1)
-            mixed = np.where(had[:, None], (1 - rate) * old + rate * new, new)
-            sl.app[s] = np.where(shown[:, None], mixed, old).reshape(-1)
-            sl.app_n[s] += int(shown.any())
+        s = np.nonzero(solve & (sl.id >= 0) & (det_of_slot >= 0))[0]
+        s = s[~self._occlusion_involved(cand)[det_of_slot[s]]]
+        if not len(s):
+            return
+        new = cand.appearance[det_of_slot[s]].reshape(-1, PARTS, PART_BINS)
+        old = sl.app[s].reshape(-1, PARTS, PART_BINS)
+        shown, had = new.sum(-1) > 0, old.sum(-1) > 0
+        rate = np.maximum(1.0 / (sl.app_n[s] + 1), 0.1)[:, None, None]
+        mixed = np.where(had[..., None], (1 - rate) * old + rate * new, new)
+        sl.app[s] = np.where(shown[..., None], mixed, old).reshape(len(s), -1)
+        sl.app_n[s] += shown.any(-1)
 
     @staticmethod
     def _occlusion_involved(cand: Candidates) -> np.ndarray:
@@ -735,22 +754,14 @@ class Tracker:
         old = np.nonzero((sl.id >= 0) & ~sl.tentative & ~solve)[0]
         pairs = []
         if len(old):
-            unseen = sl.time_since_update[old].astype(float)
             root = sl.hist1[ready, 0:3]
-            distance = np.full((len(ready), len(old)), np.inf)
             cam = self.camera
             # Depth along the ray is proportional to the assumed size: the old track's positions are compared as if
             # it had the new track's size, so that a stature misjudged on either side does not move it away.
             rescale = (sl.size[ready][:, None] / np.maximum(sl.size[old], 1e-6)[None])[..., None]  # [R, O, 1]
-            for expected in (sl.loss_root[old] + sl.loss_vel[old] * unseen[:, None], sl.loss_root[old]):
-                e = expected[None] * rescale  # [R, O, 3]
-                if cam.has_extrinsics:
-                    d = cam.cam_to_world(root)[:, None, :2] - cam.cam_to_world(e)[..., :2]
-                else:
-                    d = (root[:, None] - e)[..., [0, 2]]
-                distance = np.minimum(distance, np.linalg.norm(d, axis=-1))
-            gate = np.minimum(cfg.reid_distance + 0.02 * unseen, 3.0)
-            cost = distance / gate[None]
+            distance = np.min([self._floor_distance(root[:, None], e[None] * rescale) for e in self._expected(old)],
+                              axis=0)  # fmt: skip
+            cost = distance / self._reid_gate(old)[None]
             if cam.has_extrinsics and self.calibration is None:
                 # Statures differ: someone else. Under a self-calibrated floor statures are too uncertain to veto
                 # (the street video: 1.14 against 1.54 m for one woman before and after she was hidden).
@@ -759,8 +770,7 @@ class Tracker:
             if cfg.w_appearance > 0:
                 d = appearance_distance(sl.app[ready], sl.app[old])
                 known = (sl.app_n[ready] >= 1)[:, None] & (sl.app_n[old] >= 1)[None] & np.isfinite(d)
-                cost = cost + cfg.w_appearance * np.where(known, d, 0.25)
-                cost = np.where(known & (sl.app_n[old] >= 5)[None] & (d > cfg.appearance_veto), np.inf, cost)
+                cost = self._with_appearance(cost, d, known, (sl.app_n[old] >= 5)[None])
             pairs, _, _ = associate(cost, 1.0 + cfg.w_appearance)
         taken = set()
         for r, o in pairs:
@@ -939,25 +949,11 @@ class Tracker:
         unit = root_from_torso(cam, px, w, roles, np.ones(len(idx)), cfg.depth_fraction)  # linear in the size
         size = sl.size[dormant]
         roots = unit[None] * size[:, None, None]  # [T, M, 3]
-        # Where the person would be had they walked on as when last seen, or had they stopped there.
-        unseen = sl.time_since_update[dormant].astype(float)
-        walked = sl.loss_root[dormant] + sl.loss_vel[dormant] * unseen[:, None]
-        distance = np.full(roots.shape[:2], np.inf)
-        for expected in (walked, sl.loss_root[dormant]):
-            if cam.has_extrinsics:  # on the floor
-                d = cam.cam_to_world(roots)[..., :2] - cam.cam_to_world(expected)[:, None, :2]
-            else:  # in the camera's horizontal plane (x, z)
-                d = (roots - expected[:, None])[..., [0, 2]]
-            distance = np.minimum(distance, np.linalg.norm(d, axis=-1))
-        gate = np.minimum(cfg.reid_distance + 0.02 * unseen, 3.0)
-        cost = distance / gate[:, None]
-        if cam.has_extrinsics:
-            skel = self.skeleton
-            stature = size_from_ground(cam, px, w, roles, skel.size_default, (skel.size_min, skel.size_max))
-            differs = np.abs(stature[None] / size[:, None] - 1) > cfg.reid_size_ratio
-            cost = np.where(differs & np.isfinite(stature)[None], np.inf, cost)
-        if cand.appearance is not None:
-            cost = self._appearance_cost(cost, dormant, cand, idx)
+        distance = np.min([self._floor_distance(roots, e[:, None]) for e in self._expected(dormant)], axis=0)
+        cost = distance / self._reid_gate(dormant)[:, None]
+        sub = _subset(cand, idx)
+        cost = self._stature_veto(cost, dormant, sub)
+        cost = self._appearance_cost(cost, dormant, sub)
         pairs, _, _ = associate(cost, 1.0 + cfg.w_appearance)
         out = []
         for t, m in pairs:
