@@ -13,6 +13,8 @@ Both minimise the cost F of :mod:`.energy` with the iteration of :mod:`.lm` (ste
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,39 +79,69 @@ def make_scratch(model: Model, capacity: int, device: wp.context.Devicelike, imp
 
 
 @wp.func
+def _row_dot(L: wp.array2d(dtype=float), i: int, j: int, n: int) -> float:
+    """Σ_{k<n} L[i, k]·L[j, k] with eight partial sums: one running sum waits on each addition in turn, and the
+    factorisation ran 2.5× slower on the CPU that way (63 DOFs: 63 against 25 µs per person)."""
+    # Dynamic Warp variables (float(...), int(...)): a bare literal would be a constant inside the loop.
+    s0 = float(0.0)  # noqa: UP018
+    s1 = float(0.0)  # noqa: UP018
+    s2 = float(0.0)  # noqa: UP018
+    s3 = float(0.0)  # noqa: UP018
+    s4 = float(0.0)  # noqa: UP018
+    s5 = float(0.0)  # noqa: UP018
+    s6 = float(0.0)  # noqa: UP018
+    s7 = float(0.0)  # noqa: UP018
+    k = int(0)  # noqa: UP018
+    while k + 8 <= n:
+        s0 += L[i, k] * L[j, k]
+        s1 += L[i, k + 1] * L[j, k + 1]
+        s2 += L[i, k + 2] * L[j, k + 2]
+        s3 += L[i, k + 3] * L[j, k + 3]
+        s4 += L[i, k + 4] * L[j, k + 4]
+        s5 += L[i, k + 5] * L[j, k + 5]
+        s6 += L[i, k + 6] * L[j, k + 6]
+        s7 += L[i, k + 7] * L[j, k + 7]
+        k += 8
+    while k < n:
+        s0 += L[i, k] * L[j, k]
+        k += 1
+    return ((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))
+
+
+@wp.func
 def _solve_damped(p: int, D: int, sc: LMScratch):
     """step = −(H + λ·diag H + ε·I)⁻¹ g by a Cholesky factorisation of person p's system (lower triangle of H)."""
     lam = sc.lam[p]
+    L = sc.chol[p]
     for i in range(D):
         for j in range(i + 1):
             s = sc.hess[p, i, j]
             if i == j:
                 s = s * (1.0 + lam) + DAMPING_ABS
-            for k in range(j):
-                s -= sc.chol[p, i, k] * sc.chol[p, j, k]
+            s -= _row_dot(L, i, j, j)
             if i == j:
-                sc.chol[p, i, i] = wp.sqrt(wp.max(s, 1.0e-12))
+                L[i, i] = wp.sqrt(wp.max(s, 1.0e-12))
             else:
-                sc.chol[p, i, j] = s / sc.chol[p, j, j]
+                L[i, j] = s / L[j, j]
     for i in range(D):
         s = -sc.grad[p, i]
         for k in range(i):
-            s -= sc.chol[p, i, k] * sc.step[p, k]
-        sc.step[p, i] = s / sc.chol[p, i, i]
+            s -= L[i, k] * sc.step[p, k]
+        sc.step[p, i] = s / L[i, i]
     for ii in range(D):
         i = D - 1 - ii
         s = sc.step[p, i]
         for k in range(i + 1, D):
-            s -= sc.chol[p, k, i] * sc.step[p, k]
-        sc.step[p, i] = s / sc.chol[p, i, i]
+            s -= L[k, i] * sc.step[p, k]
+        sc.step[p, i] = s / L[i, i]
 
 
 @wp.kernel
 def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float, w_pose: float, w_floor: float,
                   w_contact: float, ga_step: float, model: ModelArrays, inputs_in: PersonInputs,
                   dof_out: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch,
-                  kp_px_out: wp.array2d(dtype=wp.vec2), energy_out: wp.array(dtype=float)):  # fmt: skip
-    p = wp.tid()
+                  kp_px_out: wp.array2d(dtype=wp.vec2), energy_out: wp.array(dtype=float), first: int):  # fmt: skip
+    p = first + wp.tid()  # launched over slots [first, first + dim) (CPU: one launch per core)
     if inputs_in.active[p] == 0:
         return
     D = dof_out.shape[1]
@@ -167,9 +199,19 @@ def solve(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) 
     lm_args = [float(params.lm_lambda), *_weights(params)]
     outputs = [data.dof, data.kin, scratch.arrays, data.kp_px, data.energy]
     if params.method == "gradient" or scratch.implementation == "thread":
-        use_lm = int(params.method == "lm")
-        wp.launch(_solve_thread, dim=P, inputs=[use_lm, n, *lm_args, float(params.step), model.arrays, data.inputs],
-                  outputs=outputs, device=dev)  # fmt: skip
+        inputs = [int(params.method == "lm"), n, *lm_args, float(params.step), model.arrays, data.inputs]
+        ranges = _cpu_ranges(data) if wp.get_device(dev).is_cpu else [(0, P)]
+        if len(ranges) == 1:
+            wp.launch(_solve_thread, dim=P, inputs=inputs, outputs=[*outputs, 0], device=dev)
+            return
+        # Warp runs a CPU launch on one core; persons are independent, so each core takes a share of the active
+        # slots (ctypes releases the interpreter lock during the launch).
+        jobs = [_pool().submit(wp.launch, _solve_thread, dim=b - a, inputs=inputs, outputs=[*outputs, a], device=dev)
+                for a, b in ranges[1:]]  # fmt: skip
+        a, b = ranges[0]
+        wp.launch(_solve_thread, dim=b - a, inputs=inputs, outputs=[*outputs, a], device=dev)
+        for job in jobs:
+            job.result()
         return
     n_prior = int(model.arrays.prior_dof.shape[0]) if model.arrays.prior_const.shape[0] > 0 else 0
     for it in range(n + 1):
@@ -181,6 +223,37 @@ def solve(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) 
         if it == n:
             break
         _tiled_linearize(model, data, params, scratch)
+
+
+CPU_MIN_PER_THREAD = 4
+"""Active persons per extra CPU thread below which the solve stays on one core (a thread hand-off costs ~50 µs)."""
+_POOL: ThreadPoolExecutor | None = None
+
+
+def cpu_threads() -> int:
+    """Cores the CPU solve may use: ``WTRACK_CPU_THREADS`` when set, else the cores this process may run on."""
+    env = os.environ.get("WTRACK_CPU_THREADS", "")
+    if env.strip().isdigit() and int(env) > 0:
+        return int(env)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max(cpu_threads() - 1, 1), thread_name_prefix="wtrack-solve")
+    return _POOL
+
+
+def _cpu_ranges(data: Data) -> list[tuple[int, int]]:
+    """Slot ranges [first, end) holding about equal numbers of active persons, one per CPU thread used."""
+    P = data.person_capacity
+    active = np.flatnonzero(data.inputs.active.numpy())  # a view on the CPU: no copy
+    threads = min(cpu_threads(), len(active) // CPU_MIN_PER_THREAD)
+    if threads <= 1:
+        return [(0, P)]
+    cuts = [0, *(int(active[len(active) * i // threads]) for i in range(1, threads)), P]
+    return [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
 
 
 def _weights(params: SolveParams) -> list[float]:

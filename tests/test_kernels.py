@@ -287,3 +287,29 @@ def test_solve_entry_chooses_and_checks_its_scratch():
     scratch = make_scratch(model, 4, "cpu", "thread")
     solve(model, data, SolveParams(iterations=30, lm_lambda=1e4, w_limit=1.0, w_pose=1.0), scratch)
     assert np.all(scratch.arrays.lam.numpy() <= 1e6)
+
+
+def test_cpu_solve_split_over_threads_is_the_one_thread_solve(monkeypatch):
+    """On the CPU the active persons are shared out between threads in about equal numbers, and the result is
+    bit for bit the one-thread solve's (persons are independent)."""
+    import importlib
+
+    ks = importlib.import_module(solve.__module__)  # the module (the package exports its function as solve)
+
+    tr, model, data = solve_problem(16, "cpu")
+    start = wp.clone(data.dof)
+    monkeypatch.setenv("WTRACK_CPU_THREADS", "1")
+    assert ks._cpu_ranges(data) == [(0, 16)]
+    solve(model, data, tr.params, make_scratch(model, 16, "cpu", "thread"))
+    one = (data.dof.numpy().copy(), data.energy.numpy().copy())
+    monkeypatch.setenv("WTRACK_CPU_THREADS", "3")
+    ranges = ks._cpu_ranges(data)
+    active = data.inputs.active.numpy() > 0
+    counts = [int(active[a:b].sum()) for a, b in ranges]
+    assert len(ranges) == min(3, int(active.sum()) // ks.CPU_MIN_PER_THREAD) and max(counts) - min(counts) <= 1
+    assert ranges[0][0] == 0 and ranges[-1][1] == 16  # contiguous, covering every slot:
+    assert all(b == c for (_, b), (c, _) in zip(ranges[:-1], ranges[1:], strict=True))
+    wp.copy(data.dof, start)
+    solve(model, data, tr.params, make_scratch(model, 16, "cpu", "thread"))
+    np.testing.assert_array_equal(data.dof.numpy(), one[0])
+    np.testing.assert_array_equal(data.energy.numpy(), one[1])

@@ -250,7 +250,9 @@ def test_lens_distortion_is_removed_before_fitting():
     errs = {}
     for name, cam in (("pinhole", base), ("distorted", distorted)):
         scene = make_scene(persons, 20, camera=cam, layout="body25", seed=8)
-        cfg = TrackerConfig(w_smooth=0.0, w_pose=0.0, w_prior=0.0, w_floor=0.0, w_contact=0.0)
+        # Without any prior the pose is barely determined and ten iterations stop where round-off led them (the
+        # distorted run then differed by 0-6 mm as the factorisation's summation order changed): converge instead.
+        cfg = TrackerConfig(w_smooth=0.0, w_pose=0.0, w_prior=0.0, w_floor=0.0, w_contact=0.0, iterations=30)
         result, _ = _run(scene, cfg, give_sizes=True)
         rel, _, _ = _errors(scene, result)
         errs[name] = np.mean(rel[0]) * 1e3
