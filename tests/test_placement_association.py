@@ -72,6 +72,22 @@ def test_association_cost_is_eq4_normalised_by_size():
     assert cost[0, 0] > 1.0 and cost[1, 1] > 0.5
 
 
+def test_association_cost_with_a_limit_is_exact_within_it():
+    """With ``limit``, pairs at or below it have the exact cost and the rest a lower bound still above it: a crowd
+    matches the same as with every pair computed."""
+    rng = np.random.default_rng(3)
+    pred = rng.uniform(0, 1200, (40, 1, 2)) + rng.normal(0, 40, (40, 25, 2))
+    det = pred[rng.permutation(40)[:30]] + rng.normal(0, 15, (30, 25, 2))
+    conf = rng.uniform(0, 1, (30, 25)) * (rng.uniform(size=(30, 25)) > 0.2)
+    size = rng.uniform(150, 400, 40)
+    exact = association_cost(pred, size, det, conf)
+    bounded = association_cost(pred, size, det, conf, limit=0.5)
+    near = exact <= 0.5
+    assert 30 <= near.sum() < exact.size // 4  # the test means something: both kinds of pair occur
+    np.testing.assert_allclose(bounded[near], exact[near], rtol=1e-12)
+    assert np.all(bounded[~near] > 0.5) and np.all(bounded[~near] <= exact[~near] + 1e-12)
+
+
 def test_associate_is_hungarian_with_a_gate():
     """The matching minimises the total cost (not greedily), refuses pairs above the gate, and reports the rest."""
     cost = np.array([[0.10, 0.12, 9.0], [0.11, 0.40, 9.0]])  # greedy would give 0-0 and then 1-1 (0.50 total)

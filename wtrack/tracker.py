@@ -594,7 +594,9 @@ class Tracker:
         root_z = np.maximum(pred[tracks, 2], 0.1)
         track_px = self.camera.focal * self.slots.size[tracks] / root_z
         sub = _subset(cand, cols)
-        cost = np.min([association_cost(p[tracks], track_px, sub.px, sub.conf) for p in pred_px], axis=0)
+        # Pairs beyond the widest gate need no exact cost: they are refused either way.
+        limit = cfg.gate * float(np.max(widen))
+        cost = np.min([association_cost(p[tracks], track_px, sub.px, sub.conf, limit) for p in pred_px], axis=0)
         gate_cost = cost / np.broadcast_to(np.asarray(widen, dtype=float), (len(tracks),))[:, None]
         cost = self._appearance_cost(gate_cost.copy(), tracks, sub)
         cost = self._depth_order(cost, gate_cost, tracks, pred, sub)
@@ -805,11 +807,22 @@ class Tracker:
         sl.overlap[(sl.id < 0) | ~solve] = 0
         if len(s) < 2:
             return
-        both = np.minimum(w[s][:, None], w[s][None])  # [n, n, K]
-        dist = np.linalg.norm(kp[s][:, None] - kp[s][None], axis=-1)
-        size_px = self.camera.focal * sl.size[s] / np.maximum(sl.hist1[s, 2], 0.1)
-        cost = (both * dist).sum(-1) / np.maximum(both.sum(-1), 1e-9) / np.maximum(size_px, 1.0)[:, None]
-        np.fill_diagonal(cost, np.inf)
+        size_px = np.maximum(self.camera.focal * sl.size[s] / np.maximum(sl.hist1[s, 2], 0.1), 1.0)
+        # Only pairs whose boxes (of their weighted keypoints) lie within merge_cost of each other can coincide: a
+        # keypoint both observe lies in both boxes, so its distance is at least the boxes' gap.
+        seen = w[s] > 0
+        lo = np.where(seen[..., None], kp[s], np.inf).min(1)
+        hi = np.where(seen[..., None], kp[s], -np.inf).max(1)
+        gap = np.maximum(np.maximum(lo[:, None] - hi[None], lo[None] - hi[:, None]), 0.0).max(-1)  # [n, n]
+        cost = np.full((len(s), len(s)), np.inf)
+        i, j = np.nonzero(gap / size_px[:, None] < cfg.merge_cost)
+        keep = i != j
+        i, j = i[keep], j[keep]
+        if len(i):
+            both = np.minimum(w[s[i]], w[s[j]])  # [pairs, K]
+            a, b = kp[s[i]], kp[s[j]]
+            d = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1])
+            cost[i, j] = (both * d).sum(-1) / np.maximum(both.sum(-1), 1e-9) / size_px[i]
         close = (cost < cfg.merge_cost).any(1)
         sl.overlap[s] = np.where(close, sl.overlap[s] + 1, 0)
         for i in np.nonzero(close & (sl.overlap[s] >= cfg.merge_frames))[0]:
