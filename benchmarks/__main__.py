@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     vi.add_argument("--video")
     vi.add_argument("--model")
     vi.add_argument("--frames", type=int)
-    vi.add_argument("--device", default="cpu")
+    vi.add_argument("--device", default="cpu", help="where the tracker runs")
+    vi.add_argument("--detector-device", help="where the detector runs (cpu, cuda; default: --device)")
     args = parser.parse_args(argv)
     if args.what is None:
         args = parser.parse_args(["speed"] + (argv or []))
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "video":
         from .video import bench_video
 
-        bench_video(args.video, args.model, args.frames, args.device)
+        bench_video(args.video, args.model, args.frames, args.device, args.detector_device)
     elif args.what == "export":
         from .export import bench_export  # needs usd-core, which a bare GPU machine may lack
 

@@ -1,13 +1,16 @@
 """End-to-end video tracking: decode → detect → track one after the other against the pipelined stages
-(:mod:`wtrack.io.stages`), same video, same model, same run; frames per second and each stage's ms per frame.
+(:mod:`wtrack.io.stages`), same video, same model, same run, the USD export included; frames per second over the
+whole run and each stage's ms per frame.
 
-python -m benchmarks video [--video V] [--model M.onnx] [--frames N]   (defaults: the street video and YOLO11n-pose
-from ../shared)
+python -m benchmarks video [--video V] [--model M.onnx] [--frames N] [--device D] [--detector-device D]
+(defaults: the street video and YOLO11n-pose from ../shared, everything on the CPU)
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
+import time
 from pathlib import Path
 
 from wtrack import Camera, Tracker, TrackerConfig
@@ -23,33 +26,54 @@ VIDEO = SHARED / "data" / "video" / "openpose_example" / "video.avi"
 MODEL = SHARED / "models" / "yolo11n_pose" / "yolo11n-pose.onnx"
 
 
+def _one_run(video: Path, detector, make, frames: int | None, device: str, out: Path):
+    """One end-to-end run; returns (summary, frames/s over the whole call: opening, tracking and the export to
+    ``out``, USD or JSON)."""
+    t = time.perf_counter()
+    src = FrameSource(str(video))
+    cam = Camera.from_fov(src.width, src.height, 60.0)
+    tracker = Tracker(cam, TrackerConfig(), layout=detector.layout, device=device)
+    try:
+        outputs = Outputs(usd=out) if out.suffix == ".usdc" else Outputs(json=out)
+        summary, _ = run(tracker, make(src, detector, frames), src.fps or 30.0, outputs, progress=False)
+    finally:
+        src.close()
+    return summary, summary.frames / (time.perf_counter() - t)
+
+
 def bench_video(video: str | None = None, model: str | None = None, frames: int | None = None,
-                device: str = "cpu", repeat: int = 2) -> dict:  # fmt: skip
+                device: str = "cpu", detector_device: str | None = None, repeat: int = 2) -> dict:  # fmt: skip
+    """The street video end to end, one stage after the other and pipelined, the USD written at the end, best of
+    ``repeat``. The tracker runs on ``device``, the detector on ``detector_device`` (default: the same)."""
     video, model = Path(video or VIDEO), Path(model or MODEL)
     if not video.is_file() or not model.is_file():
         raise SystemExit(f"benchmarks video: needs {video} and {model} (the project's ../shared)")
-    detector = PoseDetector(str(model), device="cpu")  # onnxruntime's CPU provider; the tracker on ``device``
+    detector = PoseDetector(str(model), device=detector_device or device)
+    on = "GPU (onnxruntime CUDA)" if detector.providers[0] == "CUDAExecutionProvider" else "CPU (onnxruntime)"
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(
-        f"# video: {video.name}, {model.name} on the CPU ({cores} cores), tracking on {device_name(device)}, "
-        f"best of {repeat}"
-    )
-    rows = {}
-    for _ in range(repeat):
-        for name, make in (("sequential", sequential), ("pipelined", pipelined)):
-            src = FrameSource(str(video))
-            cam = Camera.from_fov(src.width, src.height, 60.0)
-            tracker = Tracker(cam, TrackerConfig(), layout=detector.layout, device=device)
-            try:
-                summary, _ = run(tracker, make(src, detector, frames), src.fps or 30.0, Outputs(), progress=False)
-            finally:
-                src.close()
-            if name not in rows or summary.fps > rows[name].fps:
-                rows[name] = summary
+    print(f"# video: {video.name}, {model.name} on the {on}, {cores} CPU cores, tracking on {device_name(device)}, "
+          f"USD export included, best of {repeat}")  # fmt: skip
+    try:
+        import pxr  # noqa: F401
+
+        export = "out.usdc"
+    except ImportError:  # a bare GPU machine may lack usd-core: the JSON export stands in (and says so)
+        export = "out.json"
+    print(f"#   exporting {export}")
+    with tempfile.TemporaryDirectory() as tmp:
+        usd = Path(tmp) / export
+        _one_run(video, detector, sequential, 10, device, usd)  # warm-up: kernels, the provider's first run
+        rows, e2e = {}, {}
+        for _ in range(repeat):
+            for name, make in (("sequential", sequential), ("pipelined", pipelined)):
+                summary, fps = _one_run(video, detector, make, frames, device, usd)
+                if name not in rows or fps > e2e[name]:
+                    rows[name], e2e[name] = summary, fps
     for name, s in rows.items():
         dec = f"{s.decode_ms:.1f}" if s.decode_ms is not None else "-"
-        print(f"{name:>10}: {s.fps:5.1f} frames/s over {s.frames} frames; ms per frame: decode {dec}, detection "
-              f"{s.detect_ms:.1f}, fitting {s.fit_ms:.1f}, outputs {s.output_ms:.1f}")  # fmt: skip
-    print(f"pipelined / sequential: {rows['pipelined'].fps / rows['sequential'].fps:.2f}x")
-    return {k: {"fps": v.fps, "decode_ms": v.decode_ms, "detect_ms": v.detect_ms, "fit_ms": v.fit_ms} for k, v in
-            rows.items()}  # fmt: skip
+        print(f"{name:>10}: {e2e[name]:5.1f} frames/s end to end over {s.frames} frames ({s.fps:.1f} in the loop); "
+              f"ms per frame: decode {dec}, detection {s.detect_ms:.1f}, fitting {s.fit_ms:.1f}, outputs "
+              f"{s.output_ms:.1f}")  # fmt: skip
+    print(f"pipelined / sequential: {e2e['pipelined'] / e2e['sequential']:.2f}x")
+    return {k: {"fps": e2e[k], "loop_fps": v.fps, "decode_ms": v.decode_ms, "detect_ms": v.detect_ms,
+                "fit_ms": v.fit_ms} for k, v in rows.items()}  # fmt: skip

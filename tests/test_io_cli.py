@@ -111,6 +111,35 @@ def test_detector_decodes_both_layouts(tmp_path, kind):
     assert np.all(d.confidence > 0.7)
 
 
+def test_detector_input_is_the_models_blob(tmp_path):
+    """The letterboxed frame goes in as the model expects: RGB / 255, NCHW float32 (YOLO), BGR 0-255 (RTMO)."""
+    rng = np.random.default_rng(1)
+    frame = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    boxed, _, _ = letterbox(frame, (64, 64))
+    yolo_pose_model(tmp_path / "y.onnx", [(20.0, 30.0, 30.0, 0.9)])
+    rtmo_model(tmp_path / "r.onnx", [(20.0, 30.0, 30.0, 0.9)])
+    x, s, off = PoseDetector(tmp_path / "y.onnx").preprocess(frame)
+    want = boxed[..., ::-1].astype(np.float32).transpose(2, 0, 1)[None] / 255.0
+    assert x.dtype == np.float32 and x.shape == want.shape and s == 0.5 and off == (0, 8)
+    np.testing.assert_allclose(x, want, atol=1e-7)
+    x, _, _ = PoseDetector(tmp_path / "r.onnx").preprocess(frame)
+    np.testing.assert_array_equal(x, boxed.astype(np.float32).transpose(2, 0, 1)[None])
+
+
+def test_detector_asked_for_cuda_without_it_says_so_and_runs(tmp_path, capsys):
+    """``device="cuda"`` with an onnxruntime that has no CUDA provider: one line on stderr, detection on the CPU."""
+    import onnxruntime as ort
+
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        pytest.skip("this onnxruntime has the CUDA provider")
+    yolo_pose_model(tmp_path / "y.onnx", [(20.0, 30.0, 30.0, 0.9)])
+    det = PoseDetector(tmp_path / "y.onnx", device="cuda")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no CUDA provider" in err[0] and "onnxruntime-gpu" in err[0]
+    assert det.providers == ["CPUExecutionProvider"]
+    assert len(det(np.zeros((96, 128, 3), np.uint8))) == 1
+
+
 def test_real_model_finds_people_in_the_street_video():
     """The real YOLO11n-pose model finds ≥ 4 persons with 17 keypoints in frame 100 of the street video."""
     model = shared_path("models/yolo11n_pose/yolo11n-pose.onnx")
@@ -566,9 +595,9 @@ def test_kernel_cache_detection(tmp_path):
     assert kernels_cached(tmp_path)
 
 
-def test_pipelined_stages_give_the_sequential_result(tmp_path):
+def test_pipelined_stages_give_the_sequential_result(tmp_path, capsys):
     """--pipeline (decode and detect in threads) tracks the same frames to the same result as one stage after the
-    other, and the summary says each stage's share."""
+    other (the default with a CPU detector), and the summary says each stage's share and whether they overlapped."""
     model = yolo_pose_model(tmp_path / "y.onnx", [(32, 32, 30, 0.9), (90, 40, 30, 0.8)])
     video = tmp_path / "v.avi"
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (128, 96))
@@ -581,6 +610,9 @@ def test_pipelined_stages_give_the_sequential_result(tmp_path):
         assert main(["track", str(video), "--model", str(model), "--fov", "60", "--out", str(out), "--quiet",
                      *extra]) == 0  # fmt: skip
         docs.append(_result(out))
+        ends = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("end to end:")]
+        assert len(ends) == 1 and "decode" in ends[0] and "detection" in ends[0] and "fitting" in ends[0]
+        assert ("run beside fitting" in ends[0]) == bool(extra)
     assert [f["index"] for f in docs[0]["frames"]] == [f["index"] for f in docs[1]["frames"]] == list(range(15))
     for a, b in zip(docs[0]["frames"], docs[1]["frames"], strict=True):
         np.testing.assert_allclose([p["joints_cam"] for p in a["persons"]], [p["joints_cam"] for p in b["persons"]],

@@ -300,6 +300,7 @@ def cmd_track(args) -> int:
     cfg = _config(args)
 
     images = None
+    use_pipeline = False
     source = None
     if args.keypoints:
         from .io.keypoints import open_keypoints
@@ -337,8 +338,10 @@ def cmd_track(args) -> int:
 
         from .io.stages import pipelined, sequential
 
-        # Pipelined stages pay only with cores to spare: on 2 cores detection already uses both (0.96x there).
-        frames = (pipelined if args.pipeline else sequential)(source, detector, args.max_frames)
+        # Pipelined stages pay when the detector leaves the CPU free (on the GPU: 1.53x on an H200) and not on
+        # 2 cores, where the CPU detector already uses both (0.96-0.99x there): the default follows the detector.
+        use_pipeline = args.pipeline if args.pipeline is not None else detector.on_gpu
+        frames = (pipelined if use_pipeline else sequential)(source, detector, args.max_frames)
         images = True
     camera = _camera(args, size)
     camera, cfg = _self_calibration(args, camera, cfg, layout, seq if args.keypoints else None)
@@ -354,6 +357,7 @@ def cmd_track(args) -> int:
             source.close()
         for stream in streams:
             stream.close()
+    summary.pipelined = bool(images and use_pipeline)
     for line in summary.lines():
         print(line)
     for line in _stream_lines(streams):
@@ -692,9 +696,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--skeleton", metavar="FILE", help="skeleton file (default: the human skeleton)")
     t.add_argument("--layout", metavar="NAME", help="keypoint layout of the input (read from the input)")
     t.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
-    t.add_argument("--pipeline", action="store_true",
-                   help="video input: decode and detect ahead in threads while fitting (for machines with cores to "
-                   "spare; slower on 2 cores, where detection already uses both)")  # fmt: skip
+    t.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=None,
+                   help="video input: decode and detect ahead in threads while fitting (default: when the detector "
+                   "runs on the GPU; on a small CPU the detector already uses every core)")  # fmt: skip
     t.add_argument(
         "--offline",
         action="store_true",

@@ -100,6 +100,8 @@ class Summary:
     """Recording, preview and live outputs [ms per frame, median]."""
     fps: float | None = None
     """End-to-end frames per second of the tracking loop (frame in → outputs written), None before the first."""
+    pipelined: bool = False
+    """Whether decoding and detection ran in threads beside the fitting (:func:`wtrack.io.stages.pipelined`)."""
 
     def lines(self) -> list[str]:
         out = [
@@ -116,7 +118,7 @@ class Summary:
             parts = [f"decode {self.decode_ms:.1f}"] if self.decode_ms is not None else []
             parts += [f"detection {self.detect_ms:.1f}"] if self.detect_ms is not None else []
             parts += [f"fitting {self.fit_ms:.1f}", f"outputs {self.output_ms:.1f}"]
-            overlap = "; decode and detection run beside fitting" if self.decode_ms is not None else ""
+            overlap = "; decode and detection run beside fitting" if self.pipelined else ""
             out.append(f"end to end: {self.fps:.1f} frames/s (ms per frame: {', '.join(parts)}{overlap})")
         if self.offline_ms is not None:
             out.append(f"offline refinement: {self.offline_ms:.2f} ms per frame")
