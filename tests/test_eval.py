@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from wtrack.eval.metrics import SequenceScorer, mpjpe, pa_mpjpe
+from wtrack.skeleton import load_skeleton
 
 from .conftest import shared_path
 
@@ -112,6 +113,26 @@ def test_small_mocap_evaluation():
     assert res["coverage"] >= 0.95
     assert res["mpjpe_mm"] < 120 and res["pa_mpjpe_mm"] < 100
     assert res["height_mm"] < 100
+
+
+def test_a_walker_entering_side_on_through_heavy_noise_is_not_fitted_backwards():
+    """The walk scene at heavy noise (50° lens: the walker enters at the image edge, face keypoints weak): the first
+    frame's facing came out backwards and the fit never recovered (MPJPE 245 mm); the new track's start turned by
+    180°, solved beside it, wins where it explains the keypoints better."""
+    import zlib
+
+    from wtrack.eval.runner import CONFIGS, SCENES, evaluate
+    from wtrack.eval.scenes import NoiseModel, render
+    from wtrack.tracker import hypothesis_poses
+
+    assert any(turned for _, turned in hypothesis_poses(load_skeleton()))
+    shared = shared_path("data/mocap").parent.parent
+    spec = SCENES["walk"]
+    placements, camera = spec.build(shared, spec.frames)
+    scene = render("walk", placements, spec.frames, camera, NoiseModel.named("heavy"),
+                   seed=zlib.crc32(b"walk/heavy"))  # fmt: skip
+    res = evaluate(scene, CONFIGS["default"]())
+    assert res["tracks"] == 1 and res["mpjpe_mm"] < 100, res["mpjpe_mm"]
 
 
 def test_a_looped_clip_plays_back_and_forth_without_a_jump():

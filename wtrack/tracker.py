@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
+from scipy.spatial.transform import Rotation
 
 from .appearance import PART_BINS, PARTS
 from .appearance import distance as appearance_distance
@@ -189,9 +190,12 @@ def occluders(lo: np.ndarray, hi: np.ndarray, visible: np.ndarray) -> np.ndarray
     return out
 
 
-def hypothesis_poses(skeleton: Skeleton) -> list[np.ndarray]:
-    """Other starting poses for new tracks (root DOFs zero): a deep bend of hips and knees with the trunk forward,
-    for skeletons that have those joints (the human); none otherwise."""
+def hypothesis_poses(skeleton: Skeleton) -> list[tuple[np.ndarray, bool]]:
+    """Other starts for new tracks, (pose with root DOFs zero, turned about up by 180°): a deep bend of hips and knees
+    with the trunk forward, and the standing pose facing the other way, for skeletons that have those joints (the
+    human); none otherwise. The facing chosen from the first frame's keypoints can be backwards for a person seen
+    side-on through noisy face keypoints (a walker entering at the image edge: 245 against 60 mm, then never
+    recovered), and the kinematics of walking (knees bend one way only) tell the two apart in the fit."""
     names = {n: i for i, n in enumerate(skeleton.dof_names)}
     need = ("l_hip.rx", "r_hip.rx", "l_knee.r", "r_knee.r", "spine.rx")
     if not all(n in names for n in need):
@@ -201,7 +205,7 @@ def hypothesis_poses(skeleton: Skeleton) -> list[np.ndarray]:
         bent[names[f"{side}_hip.rx"]] = -1.5
         bent[names[f"{side}_knee.r"]] = 1.6
     bent[names["spine.rx"]] = 0.3
-    return [np.clip(bent, skeleton.dof_lower, skeleton.dof_upper)]
+    return [(np.clip(bent, skeleton.dof_lower, skeleton.dof_upper), False), (np.zeros(skeleton.dof_count), True)]
 
 
 class Tracker:
@@ -440,6 +444,9 @@ class Tracker:
                 # ambiguous, and the standing start is the likelier (measured on wtrack eval).
                 if energy[h] > energy[s_] + HYPOTHESIS_MARGIN * wsum[s_]:
                     dof[s_], joints[s_], kp[s_], energy[s_], quats[s_] = dof[h], joints[h], kp[h], energy[h], quats[h]
+                    if not np.array_equal(sl.base[s_], sl.base[h]):  # the turned start: its pose is about its base
+                        sl.base[s_] = sl.base[h]
+                        self._geometry_dirty = True
             h = frame.hypotheses[:, 1]
             solve = solve.copy()
             solve[h] = False
@@ -853,10 +860,13 @@ class Tracker:
             self._grow(self.capacity + need - len(free))
             free = np.array([f for f in sl.free() if f not in used], dtype=np.int64)
         rows = []
+        turn = Rotation.from_quat(np.append(self.camera.up_cam, 0.0))  # 180° about up (camera frame)
         for (s, c), h in zip(((s, c) for s, c in new for _ in self._hyp_poses), free, strict=False):
-            pose = self._hyp_poses[len(rows) % len(self._hyp_poses)]
+            pose, turned = self._hyp_poses[len(rows) % len(self._hyp_poses)]
             for name in ("size", "base", "bone", "kpoff", "kp_floor"):
                 getattr(sl, name)[h] = getattr(sl, name)[s]
+            if turned:
+                sl.base[h] = (turn * Rotation.from_quat(sl.base[s])).as_quat()
             sl.hist1[h] = np.where(np.arange(len(pose)) < 3, sl.hist1[s], pose)
             rows.append((s, h, c))
         self._geometry_dirty = True

@@ -97,7 +97,7 @@ def _static(clip, depth: float, x: float, facing: float, start: int = 0, loop: b
 
 def _scene_walk(shared, frames):
     clip = _clip(shared, "bandai_namco_ccbync/dataset-2_walk_normal_001.bvh")
-    return [_lateral(clip, 1, 5.5, 0.0, frames)], scene_camera(1.6, 8.0)
+    return [_lateral(clip, 1, 5.5, 0.0, frames)], scene_camera(1.6, 8.0, fov_deg=50.0)
 
 
 def _scene_salsa(shared, frames):
@@ -108,7 +108,9 @@ def _scene_salsa(shared, frames):
     c, s = np.cos(yaw), np.sin(yaw)
     mid = np.array([[c, -s], [s, c]]) @ centre
     shift = (0.0 - mid[0], 4.5 - mid[1])
-    return [Placement(a, yaw, shift, clip_start=60), Placement(b, yaw, shift, clip_start=60)], scene_camera(1.4, 6.0)
+    return [Placement(a, yaw, shift, clip_start=60), Placement(b, yaw, shift, clip_start=60)], scene_camera(
+        1.4, 6.0, fov_deg=70.0
+    )
 
 
 WALKS = [
@@ -125,7 +127,7 @@ WALKS = [
 
 def _scene_cross4(shared, frames):
     ps = [_lateral(_clip(shared, WALKS[i]), (-1) ** i, d, 0.0, frames) for i, d in enumerate((4.0, 5.3, 6.6, 8.0))]
-    return ps, scene_camera(1.8, 10.0, dist=[-0.08, 0.01, 0.0, 0.0, 0.0])
+    return ps, scene_camera(1.8, 10.0, fov_deg=75.0, dist=[-0.08, 0.01, 0.0, 0.0, 0.0])
 
 
 def _scene_enter6(shared, frames):
@@ -135,7 +137,7 @@ def _scene_enter6(shared, frames):
         start = 25 * i
         p = _lateral(clip, (-1) ** i, 4.5 + 0.8 * i, 0.0, clip.frames, start=start)
         ps.append(p)
-    return ps, scene_camera(1.5, 6.0)
+    return ps, scene_camera(1.5, 6.0, fov_deg=55.0)
 
 
 def _scene_crowd8(shared, frames):
@@ -149,7 +151,7 @@ def _scene_crowd8(shared, frames):
         _static(_clip(shared, "cmu_bvh11_subject131/scaled_131_02.bvh"), 9.0, 0.0, -1.6),
         _lateral(_clip(shared, WALKS[3]), -1, 3.6, 0.5, frames),
     ]
-    return ps, scene_camera(2.0, 12.0)
+    return ps, scene_camera(2.0, 12.0, fov_deg=80.0)
 
 
 def _away(clip, x: float, depth: float, frames: int, toward: bool = False) -> Placement:
@@ -172,14 +174,14 @@ def _scene_poses(shared, frames):
         _static(_clip(shared, "bandai_namco_ccbync/dataset-1_dance-short_normal_001.bvh"), 6.5, 0.0, 1.2),
         _static(_clip(shared, "cmu_TMoCo/05_06.bvh"), 7.5, 2.6, -0.7),
     ]
-    return ps, scene_camera(1.5, 7.0)
+    return ps, scene_camera(1.5, 7.0, fov_deg=65.0)
 
 
 def _scene_hop(shared, frames):
     """Start, hop and stop (CMU 131_03) beside a person who starts, walks and stands still (131_01)."""
     ps = [_lateral(_clip(shared, "cmu_bvh11_subject131/scaled_131_03.bvh"), 1, 4.8, 0.0, frames),
           _lateral(_clip(shared, "cmu_bvh11_subject131/scaled_131_01.bvh"), -1, 6.5, 0.5, frames)]  # fmt: skip
-    return ps, scene_camera(1.6, 8.0)
+    return ps, scene_camera(1.6, 8.0, fov_deg=50.0)
 
 
 def _scene_behind(shared, frames):
@@ -189,7 +191,7 @@ def _scene_behind(shared, frames):
         _away(_clip(shared, WALKS[3]), 1.2, 10.0, frames, toward=True),
         _static(_clip(shared, "bandai_namco_ccbync/dataset-2_walk-turn-left_normal_001.bvh"), 7.0, 0.0, 0.0),
     ]
-    return ps, scene_camera(1.7, 9.0)
+    return ps, scene_camera(1.7, 9.0, fov_deg=70.0)
 
 
 def _scene_occlude(shared, frames):
@@ -243,7 +245,7 @@ def _scene_squat(shared, frames):
           _static(_held_out_clip(shared, "14_31"), 5.5, 1.0, -0.5, loop=False)]  # fmt: skip
     ps[0].clip_start = 930  # the squats and bends at the end of the clip
     ps[1].clip_start = 30
-    return ps, scene_camera(1.5, 8.0)
+    return ps, scene_camera(1.5, 8.0, fov_deg=55.0)
 
 
 def _scene_athletic(shared, frames):
@@ -254,9 +256,12 @@ def _scene_athletic(shared, frames):
         _static(_held_out_clip(shared, "05_05"), 7.0, -0.2, 2.2),
         _static(_held_out_clip(shared, "06_14"), 8.0, 2.6, -2.0),
     ]
-    return ps, scene_camera(1.6, 8.0)
+    return ps, scene_camera(1.6, 8.0, fov_deg=75.0)
 
 
+# The scenes' lenses span 50-80° of horizontal field of view (occlude, return, hide, leave and samedepth keep 60°,
+# the field of view the tracker assumes when told nothing): a run told only the image size must find the focal
+# length, not inherit it.
 SCENES = {
     "walk": SceneSpec("walk", "one person walking across (Bandai walk)", 240, _scene_walk),
     "salsa": SceneSpec("salsa", "the two-person CMU salsa couple 60_01/61_01", 300, _scene_salsa),
