@@ -313,3 +313,27 @@ def test_cpu_solve_split_over_threads_is_the_one_thread_solve(monkeypatch):
     solve(model, data, tr.params, make_scratch(model, 16, "cpu", "thread"))
     np.testing.assert_array_equal(data.dof.numpy(), one[0])
     np.testing.assert_array_equal(data.energy.numpy(), one[1])
+
+
+def test_the_cpu_solve_stops_early_only_when_converged():
+    """The per-thread LM may stop once σ has annealed and an accepted step moved no DOF by more than
+    ``CONVERGED_STEP``; where it does, its solution is the converged one (what 30 iterations give)."""
+    import importlib
+
+    ks = importlib.import_module(solve.__module__)
+    assert float(ks.CONVERGED_STEP) <= 1.0e-3
+    tr, model, data = solve_problem(16, "cpu")
+    # A start 0.15 rad off in every joint: the solve then needs its iterations (a loose test would stop short).
+    dof = data.dof.numpy()
+    rotation = model.arrays.dof_kind.numpy()[6:] == 0
+    dof[:, 6:] += np.random.default_rng(2).normal(0.0, 0.15, dof[:, 6:].shape) * rotation
+    start = wp.array(dof, dtype=float, device="cpu")
+    active = data.inputs.active.numpy() > 0
+    out = {}
+    for n in (10, 30):
+        wp.copy(data.dof, start)
+        solve(model, data, SolveParams(**{**tr.params.__dict__, "iterations": n}), make_scratch(model, 16, "cpu",
+                                                                                             "thread"))  # fmt: skip
+        out[n] = (data.energy.numpy().copy(), data.kin.joint_pos.numpy().copy())
+    np.testing.assert_allclose(out[10][0][active], out[30][0][active], rtol=2e-3)
+    assert np.abs(out[10][1][active] - out[30][1][active]).max() < 0.01  # [m]
