@@ -61,12 +61,12 @@ def bench_video(video: str | None = None, model: str | None = None, frames: int 
         export = "out.json"
     print(f"#   exporting {export}")
     with tempfile.TemporaryDirectory() as tmp:
-        usd = Path(tmp) / export
-        _one_run(video, detector, sequential, 10, device, usd)  # warm-up: kernels, the provider's first run
+        out = Path(tmp) / export
+        _one_run(video, detector, sequential, 10, device, out)  # warm-up: kernels, the provider's first run
         rows, e2e = {}, {}
         for _ in range(repeat):
             for name, make in (("sequential", sequential), ("pipelined", pipelined)):
-                summary, fps = _one_run(video, detector, make, frames, device, usd)
+                summary, fps = _one_run(video, detector, make, frames, device, out)
                 if name not in rows or fps > e2e[name]:
                     rows[name], e2e[name] = summary, fps
     for name, s in rows.items():
