@@ -212,7 +212,12 @@ def solve(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) 
             wp.launch(_solve_thread, dim=P, inputs=inputs, outputs=[*outputs, 0], device=dev)
             return
         # Warp runs a CPU launch on one core; persons are independent, so each core takes a share of the active
-        # slots (ctypes releases the interpreter lock during the launch).
+        # slots (ctypes releases the interpreter lock during the launch). The module is loaded (compiled on a
+        # first run) here, before the threads launch, so that they never load it at once.
+        key = wp.get_device(dev).alias
+        if key not in _LOADED:
+            wp.load_module(_solve_thread.module, device=dev)
+            _LOADED.add(key)
         jobs = [_pool().submit(wp.launch, _solve_thread, dim=b - a, inputs=inputs, outputs=[*outputs, a], device=dev)
                 for a, b in ranges[1:]]  # fmt: skip
         a, b = ranges[0]
@@ -237,6 +242,8 @@ CONVERGED_STEP = wp.constant(1.0e-3)
 CPU_MIN_PER_THREAD = 4
 """Active persons per extra CPU thread below which the solve stays on one core (a thread hand-off costs ~50 µs)."""
 _POOL: ThreadPoolExecutor | None = None
+_LOADED: set[str] = set()
+"""Devices on which this module's kernels were loaded before a threaded launch."""
 
 
 def cpu_threads() -> int:
