@@ -323,7 +323,7 @@ def test_the_cpu_solve_stops_early_only_when_converged():
     ks = importlib.import_module(solve.__module__)
     assert float(ks.CONVERGED_STEP) <= 1.0e-3
     tr, model, data = solve_problem(16, "cpu")
-    # A start 0.15 rad off in every joint: the solve then needs its iterations (a loose test would stop short).
+    # A start 0.15 rad off in every joint, so that the solve needs its iterations before any early stop.
     dof = data.dof.numpy()
     rotation = model.arrays.dof_kind.numpy()[6:] == 0
     dof[:, 6:] += np.random.default_rng(2).normal(0.0, 0.15, dof[:, 6:].shape) * rotation
