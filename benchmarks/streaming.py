@@ -4,7 +4,7 @@ frame read to message sent, on synthetic scenes tracked on the CPU.
 The cost is measured end to end: the same scene tracked with no output, with VMC, with the WebSocket (a client
 connected) and with both, runs alternated in one process (best of ``repeat`` each); the added ms per frame divided
 by the persons is the figure. What ``send()`` itself takes in the tracking loop is printed beside it (the rest is
-the WebSocket server's thread: JSON, framing, the interpreter lock).
+the receivers' processes competing for the cores, and the caches).
 """
 
 from __future__ import annotations

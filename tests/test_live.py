@@ -9,6 +9,7 @@ import json
 import socket
 import threading
 import time
+import urllib.error
 import urllib.request
 
 import numpy as np
@@ -248,6 +249,50 @@ def test_a_client_that_does_not_read_is_skipped_not_waited_for(monkeypatch):
         server.close()
 
 
+def _handshake_only(port: int) -> socket.socket:
+    """A TCP client that completes the WebSocket handshake and then never reads nor answers (a frozen page)."""
+    sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+    sock.sendall(b"GET /stream HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                 b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")  # fmt: skip
+    assert sock.recv(4096).startswith(b"HTTP/1.1 101")
+    return sock
+
+
+def test_pages_that_go_silent_or_vanish_are_dropped_and_live_ones_kept(monkeypatch):
+    """Keep-alive pings: a page that answers stays, one that never answers is closed after the timeout, one whose
+    socket vanished is removed; the tracking side goes on sending to the rest. Unknown paths get a 404."""
+    from websockets.sync.client import connect
+
+    from wtrack.live import websocket as ws_module
+
+    monkeypatch.setattr(ws_module, "PING_INTERVAL", 0.1)
+    monkeypatch.setattr(ws_module, "PING_TIMEOUT", 0.5)
+    scene = _scene()
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
+    states = tracker.update(scene.frames[0])
+    server = live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
+    try:
+        with pytest.raises(urllib.error.HTTPError, match="404"):
+            urllib.request.urlopen(server.url + "nothing", timeout=5)
+        with connect(f"ws://127.0.0.1:{server.port}/stream") as ws:  # answers pings from its own thread
+            assert json.loads(ws.recv(timeout=5))["type"] == "hello"
+            silent, gone = _handshake_only(server.port), _handshake_only(server.port)
+            gone.close()
+            deadline = time.time() + 10
+            while len(server._clients) != 1 and time.time() < deadline:
+                server.send(0, states, tracker.camera)
+                time.sleep(0.05)
+            assert len(server._clients) == 1  # the silent one timed out, the vanished one went at once
+            time.sleep(0.5)  # several ping intervals: the answering page is kept
+            server.send(7, states, tracker.camera)
+            while (m := json.loads(ws.recv(timeout=5)))["index"] != 7:
+                pass
+            assert m["type"] == "frame" and len(server._clients) == 1
+            silent.close()
+    finally:
+        server.close()
+
+
 def test_serve_port_in_use_and_bad_addresses():
     scene = _scene()
     tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
@@ -314,6 +359,17 @@ def test_matrix_to_quat_matches_scipy():
     dot = np.abs(np.sum(q * ref, axis=1))  # q and -q are the same rotation (w = 0 cases)
     np.testing.assert_allclose(dot, 1.0, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    # Leading dimensions (people × bones) give each rotation's own quaternion.
+    np.testing.assert_array_equal(matrix_to_quat(rots.as_matrix()[:500].reshape(5, 100, 3, 3)).reshape(500, 4), q[:500])
+
+
+def test_quat_to_matrix_matches_scipy():
+    from wtrack.skeleton import quat_to_matrix
+
+    q = Rotation.random(300, random_state=4).as_quat()
+    np.testing.assert_allclose(quat_to_matrix(q), Rotation.from_quat(q).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(quat_to_matrix(q.reshape(3, 100, 4)).reshape(300, 3, 3),
+                               Rotation.from_quat(q).as_matrix(), atol=1e-14)  # fmt: skip
 
 
 def test_cli_streams_vmc_and_reports_it(tmp_path, capsys):
@@ -366,7 +422,7 @@ def test_missing_live_extra_is_one_line(monkeypatch):
     monkeypatch.delitem(sys.modules, "wtrack.live.vmc", raising=False)
     with pytest.raises(ValueError, match=r"--vmc needs the python-osc package: pip install 'wtrack\[live\]'"):
         live.vmc_sender(load_skeleton(), FPS, "127.0.0.1:39539")
-    monkeypatch.setitem(sys.modules, "websockets.asyncio.server", None)
+    monkeypatch.setitem(sys.modules, "websockets.server", None)
     scene = _scene()
     with pytest.raises(ValueError, match=r"--serve needs the websockets package"):
         live.live_server(load_skeleton(), scene.camera, FPS, "127.0.0.1:0")

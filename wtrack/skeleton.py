@@ -587,16 +587,30 @@ def axis_angle_to_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(ang) * k + (1 - np.cos(ang)) * (k @ k)
 
 
+def _quat_matrix_map() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rotation matrix of a unit quaternion (x, y, z, w) as a linear map of its nine pairwise products:
+    (first, second factor's component [9], W [9, 9], c [9]) with ``m.flat = (q[I] * q[J]) @ W + c``."""
+    pairs = ["xx", "yy", "zz", "xy", "xz", "yz", "xw", "yw", "zw"]
+    at = {p: k for k, p in enumerate(pairs)}
+    comp = "xyzw"
+    W, c = np.zeros((9, 9)), np.zeros(9)
+    # Row-major entries: 1 - 2(yy + zz), 2(xy - zw), 2(xz + yw); 2(xy + zw), 1 - 2(xx + zz), 2(yz - xw);
+    # 2(xz - yw), 2(yz + xw), 1 - 2(xx + yy).
+    terms = [("-yy", "-zz"), ("xy", "-zw"), ("xz", "yw"), ("xy", "zw"), ("-xx", "-zz"), ("yz", "-xw"),
+             ("xz", "-yw"), ("yz", "xw"), ("-xx", "-yy")]  # fmt: skip
+    for e, entry in enumerate(terms):
+        for t in entry:
+            W[at[t.lstrip("-")], e] = -2.0 if t.startswith("-") else 2.0
+    c[[0, 4, 8]] = 1.0
+    return np.array([comp.index(p[0]) for p in pairs]), np.array([comp.index(p[1]) for p in pairs]), W, c
+
+
+_QI, _QJ, _QW, _QC = _quat_matrix_map()
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices [..., 3, 3] of unit quaternions [..., 4] in (x, y, z, w) order."""
     q = np.asarray(q, dtype=np.float64)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    m = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )  # fmt: skip
+    # One product and one matrix product: a frame's joints in a few microseconds (live output converts every frame).
+    m = (q[..., _QI] * q[..., _QJ]) @ _QW + _QC
     return m.reshape(q.shape[:-1] + (3, 3))

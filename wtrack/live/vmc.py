@@ -164,8 +164,8 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     cand = (flat @ _SHEPPERD_W.T + _SHEPPERD_C).reshape(m.shape[:-2] + (4, 4))
     # Each form is well conditioned where its diagonal term (trace, m00, m11, m22) is the largest.
     diag = flat[..., [0, 4, 8]]
-    pick = np.argmax(np.concatenate([diag.sum(-1, keepdims=True), diag], -1), axis=-1)
-    q = np.take_along_axis(cand, pick[..., None, None], axis=-2)[..., 0, :]
+    pick = np.argmax(np.concatenate([diag.sum(-1, keepdims=True), diag], -1), axis=-1).reshape(-1)
+    q = cand.reshape(-1, 4, 4)[np.arange(pick.size), pick].reshape(cand.shape[:-2] + (4,))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., 3:4] < 0, -q, q)
 
