@@ -493,6 +493,9 @@ def calibrate(frames, camera: Camera, roles: LayoutRoles, mean_size: float, *, e
         conf = np.nan_to_num(np.asarray(det.confidence, np.float64))
         conf = np.where(camera.in_image(px) & (conf >= keypoint_threshold), conf, 0.0)
         px = camera.undistort(px)
+        if det.rotation is not None:
+            px, ahead = camera.unrotate(px, det.rotation)
+            conf = np.where(ahead, conf, 0.0)
         pts = np.stack([group_mean(px, conf, g)[0] for g in roles.upright], 1)
         ids, next_id = link_tracks(prev_pts, prev_ids, pts, next_id)
         prev_pts, prev_ids = pts, ids

@@ -210,6 +210,16 @@ class Camera:
             [(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy, np.ones(px.shape[:-1])], -1
         )
 
+    def unrotate(self, px: np.ndarray, rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pinhole pixels [..., 2] seen by this camera turned by ``rotation`` (x_turned = rotation @ x) → the pixels
+        of the same viewing rays in this camera, and a mask of those in front of it (a homography: exact for a
+        camera turning about its centre)."""
+        rays = self.rays(px) @ np.asarray(rotation, dtype=np.float64)  # rotation.T @ ray, row-wise
+        ahead = rays[..., 2] > 1e-6
+        z = np.where(ahead, rays[..., 2], 1.0)
+        out = np.stack([self.fx * rays[..., 0] / z + self.cx, self.fy * rays[..., 1] / z + self.cy], axis=-1)
+        return out, ahead
+
     def in_image(self, px: np.ndarray) -> np.ndarray:
         """Mask of [..., 2] pixels inside the image (all True when the size is unknown)."""
         px = np.asarray(px)

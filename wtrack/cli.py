@@ -70,6 +70,9 @@ def _check_options(args) -> None:
         bad("--max-frames", args.max_frames, "must be >= 1")
     if args.height is not None:
         _parse_heights(args.height)  # a one-line error before any work
+    if getattr(args, "camera_motion", "still") != "still" and getattr(args, "keypoints", None):
+        raise UsageError("--camera-motion rotating follows the video's background: it needs video, image or webcam "
+                         "input, not keypoints")  # fmt: skip
 
 
 def _selection(args) -> tuple[set[int] | None, tuple[int | None, int | None] | None]:
@@ -341,9 +344,15 @@ def cmd_track(args) -> int:
         # Pipelined stages pay when the detector leaves the CPU free (on the GPU: 1.53x on an H200) and not on
         # 2 cores, where the CPU detector already uses both (0.96-0.99x there): the default follows the detector.
         use_pipeline = args.pipeline if args.pipeline is not None else detector.on_gpu
-        frames = (pipelined if use_pipeline else sequential)(source, detector, args.max_frames)
         images = True
     camera = _camera(args, size)
+    if images:
+        motion = None
+        if args.camera_motion == "rotating":
+            from .io.motion import CameraRotation
+
+            motion = CameraRotation(camera)  # the intrinsics as given: the floor found later does not change them
+        frames = (pipelined if use_pipeline else sequential)(source, detector, args.max_frames, motion=motion)
     camera, cfg = _self_calibration(args, camera, cfg, layout, seq if args.keypoints else None)
     tracker = Tracker(camera, cfg, skeleton=args.skeleton, layout=layout, device=device)
     if images is None and outputs.preview is not None:
@@ -699,6 +708,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=None,
                    help="video input: decode and detect ahead in threads while fitting (default: when the detector "
                    "runs on the GPU; on a small CPU the detector already uses every core)")  # fmt: skip
+    t.add_argument("--camera-motion", choices=["still", "rotating"], default="still",
+                   help="video input: rotating follows a camera that pans or tilts (handheld, a pan-tilt head) from "
+                   "the background and keeps the world, the floor and the people still in it (about 6 ms a frame); "
+                   "still: the camera does not turn (default)")  # fmt: skip
     t.add_argument(
         "--offline",
         action="store_true",

@@ -332,13 +332,15 @@ def run(
                     index = det.index if det.index is not None else n
                     with stop.recording():
                         rec.add(index, states)
+                        if det.rotation is not None:
+                            rec.rotations[index] = det.rotation
                         if offline is not None:
                             kept.append((index, states))
                         summary.frames = n + 1
                     if (preview is not None or streams) and outputs.selects(index):
                         visible = states if outputs.ids is None else [s for s in states if s.id in outputs.ids]
                         if preview is not None:
-                            preview.write(image, visible, index)
+                            preview.write(image, visible, index, det.rotation)
                         for stream in streams or ():
                             stream.send(index, visible, tracker.camera, t_read)
                     if on_frame is not None:
@@ -420,6 +422,7 @@ def _refined(tracker: Tracker, rec: Recording, kept: list, settings: OfflineSett
     bar.close()
     summary.offline_ms = (time.perf_counter() - t) * 1e3 / len(kept)
     out = Recording(rec.skeleton, rec.camera, rec.fps, rec.layout)
+    out.rotations = rec.rotations
     for index, states in zip((i for i, _ in kept), refined, strict=True):
         out.add(index, states)
     return out

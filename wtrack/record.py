@@ -91,6 +91,9 @@ class Recording:
         self.skeleton, self.camera, self.fps, self.layout = skeleton, camera, float(fps), layout
         self.tracks: dict[int, Track] = {}
         self.frame_indices: list[int] = []
+        self.rotations: dict[int, np.ndarray] = {}
+        """Per input frame, a turning camera's orientation relative to ``camera`` (x_frame = R @ x_cam, [3, 3];
+        :attr:`wtrack.Detections.rotation`); empty for a still camera."""
         self._spool: Spool | None = None
         self._owns_spool = True
         if spool:
@@ -184,6 +187,7 @@ class Recording:
     def _derived(self) -> Recording:
         """An empty recording of the same skeleton, camera, fps and layout, sharing this one's spool (if any)."""
         out = Recording(self.skeleton, self.camera, self.fps, self.layout)
+        out.rotations = self.rotations
         out._spool, out._owns_spool = self._spool, False  # the spool stays this recording's to close
         if self.spooled:
             out.frame_indices = array("q")

@@ -540,6 +540,9 @@ class Tracker:
         px = np.where(bad[..., None], 0.0, px)
         conf = np.where(self.camera.in_image(px), conf, 0.0)
         px = self.camera.undistort(px)
+        if det.rotation is not None:  # a turned camera: its rays in the tracker's camera (the image cut is done)
+            px, ahead = self.camera.unrotate(px, det.rotation)
+            conf = np.where(ahead, conf, 0.0)
         if det.score is not None:
             score = np.clip(np.nan_to_num(det.score, nan=0.0), 0.0, 1.0)
         else:

@@ -30,6 +30,11 @@ class Detections:
         index: the input's frame number (0-based), carried to the output.
         appearance: optional per-candidate appearance descriptors, shape [N, F] (:func:`wtrack.appearance.describe`:
             colour histograms of torso and legs), used by association and re-identification when present.
+        rotation: optional orientation of the camera at this frame relative to the tracker's camera, shape [3, 3]
+            (a point x in the tracker's camera frame is ``rotation @ x`` in this frame's): a camera that pans or
+            tilts about its centre (:class:`wtrack.io.motion.CameraRotation` measures it from the background).
+            The keypoints are turned into the tracker's camera before fitting, so the world, its floor and the
+            people's motion stay still while the camera turns.
     """
 
     keypoints: np.ndarray
@@ -39,6 +44,7 @@ class Detections:
     size: np.ndarray | None = None
     index: int | None = None
     appearance: np.ndarray | None = None
+    rotation: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         kp = np.asarray(self.keypoints, dtype=np.float64)
@@ -64,6 +70,11 @@ class Detections:
             if a.ndim != 2 or a.shape[0] != kp.shape[0]:
                 raise ValueError(f"appearance must have shape [{kp.shape[0]}, F], got {a.shape}")
             self.appearance = a
+        if self.rotation is not None:
+            r = np.asarray(self.rotation, dtype=np.float64)
+            if r.shape != (3, 3) or not np.all(np.isfinite(r)) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
+                raise ValueError("rotation must be a 3x3 rotation matrix")
+            self.rotation = r
 
     @classmethod
     def from_array(cls, array: np.ndarray, layout: str = "coco17", **kw) -> Detections:

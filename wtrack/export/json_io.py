@@ -17,12 +17,24 @@ def _r(a: np.ndarray, nd: int = 5) -> list:
     return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
 
 
+def _frame(index: int, persons: list, rotations: dict) -> dict:
+    out = {"index": index}
+    if index in rotations:
+        from scipy.spatial.transform import Rotation
+
+        out["camera_rotation"] = _r(Rotation.from_matrix(rotations[index]).as_quat(), 6)
+    out["persons"] = persons
+    return out
+
+
 def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None, chunk: int = 128) -> Path:
     """Write ``recording`` as wtrack.tracks/1 JSON (atomically). Returns the path.
 
     Per frame: ``index`` (the input's frame number) and ``persons`` with ``id``, ``status``, ``height`` [m],
     ``confidence``, ``joints_cam`` [m, camera frame], ``joints_world`` [m, Z up] when the camera has extrinsics,
-    and ``keypoints_2d`` [px]. ``extra`` adds top-level fields (e.g. run statistics).
+    and ``keypoints_2d`` [px, the fit's pinhole pixels]. A turning camera's frames carry ``camera_rotation``: the
+    frame's camera orientation relative to ``camera`` as a unit quaternion (x, y, z, w), x_frame = R · x_camera.
+    ``extra`` adds top-level fields (e.g. run statistics).
 
     Written ``chunk`` frames at a time, straight to the file: memory does not grow with the recording's length
     (with a spooled :class:`Recording`, nothing of it is held in memory either).
@@ -46,6 +58,7 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
     extra = dict(extra or {})
     head.update({k: extra.pop(k) for k in list(extra) if k in head})  # overrides in place, the rest after frames
     frames_of = {t.id: np.asarray(t.frames, dtype=np.int64) for t in tracks}
+    rotations = recording.rotations
     every = np.unique(np.concatenate([np.asarray(recording.frame_indices, dtype=np.int64)]
                                      + list(frames_of.values())))  # fmt: skip
     with atomic_path(path) as tmp, open(tmp, "w") as f:
@@ -69,7 +82,7 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
                         person["joints_world"] = _r(world[k])
                     person["keypoints_2d"] = _r(kps[k], 2)
                     by_frame[int(tf[a + k])].append(person)
-            f.write(",".join(json.dumps({"index": i, "persons": by_frame[i]}, separators=(",", ":"))
+            f.write(",".join(json.dumps(_frame(i, by_frame[i], rotations), separators=(",", ":"))
                              for i in by_frame) + ("," if c + chunk < len(every) else ""))  # fmt: skip
         f.write("]")
         for key, value in extra.items():

@@ -117,18 +117,23 @@ class PreviewWriter:
         self._bounds: tuple[np.ndarray, np.ndarray] | None = None
         self._n = 0
 
-    def project(self, joints_cam: np.ndarray) -> np.ndarray:
-        """Joint pixels [J, 2] in the preview frame (the input picture's part) of camera-frame joints [J, 3]."""
+    def project(self, joints_cam: np.ndarray, rotation: np.ndarray | None = None) -> np.ndarray:
+        """Joint pixels [J, 2] in the preview frame (the input picture's part) of camera-frame joints [J, 3];
+        ``rotation`` [3, 3]: the frame's camera turned from the tracker's (:attr:`wtrack.Detections.rotation`)."""
         cam = self.rec.camera
+        if rotation is not None:
+            joints_cam = joints_cam @ np.asarray(rotation).T
         w, h = self.size
         return _distorted(cam, cam.project(joints_cam)) * [w / (cam.width or w), h / (cam.height or h)]
 
-    def write(self, image: np.ndarray | None, states, frame_index: int | None = None) -> None:
+    def write(self, image: np.ndarray | None, states, frame_index: int | None = None,
+              rotation: np.ndarray | None = None) -> None:  # fmt: skip
         """Draw one frame and append it to the video (see :meth:`render`)."""
-        self._enc.write(self.render(image, states, self._n if frame_index is None else frame_index))
+        self._enc.write(self.render(image, states, self._n if frame_index is None else frame_index, rotation))
         self._n += 1
 
-    def render(self, image: np.ndarray | None, states, frame_index: int) -> np.ndarray:
+    def render(self, image: np.ndarray | None, states, frame_index: int,
+               rotation: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
         """One preview frame, BGR [H, W, 3]: ``image`` (BGR, or None for a blank canvas) with the tracker's states
         of input frame ``frame_index`` drawn over it, and the panel beside it."""
         w, h = self.size
@@ -140,7 +145,7 @@ class PreviewWriter:
         worlds = []
         for s in states:
             col = colour(s.id)
-            px = self.project(s.joints_cam)
+            px = self.project(s.joints_cam, rotation)
             thick = 2 if s.status.value != "lost" else 1
             for j in range(1, skel.joint_count):
                 p, q = px[skel.joint_parent[j]], px[j]

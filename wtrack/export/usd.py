@@ -118,7 +118,8 @@ def to_usd(recording: Recording, path: str | Path, *, camera: bool = True) -> Pa
     personalised skeleton) with its bound ``Animation`` (translations float3[], rotations quatf[], scales half3[],
     time-sampled at the frames where the track is alive; the SkelRoot is invisible outside them and while the track
     is lost, i.e. extrapolated without a detection). Plus
-    ``/World/Camera`` matching the intrinsics and extrinsics.
+    ``/World/Camera`` matching the intrinsics and extrinsics (its transform time-sampled per frame for a turning
+    camera: :attr:`Recording.rotations`).
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
@@ -215,6 +216,15 @@ def _write_camera(stage, recording: Recording) -> None:
     prim.CreateVerticalApertureOffsetAttr(float((cam.cy - height / 2) * v_ap / height))
     prim.CreateClippingRangeAttr(Gf.Vec2f(0.05, 1000.0))
     # OpenCV camera (x right, y down, looking +z) → USD camera (x right, y up, looking −z).
-    rot = A @ np.diag([1.0, -1.0, -1.0])
-    prim.AddTransformOp().Set(_matrix(rot, b))
+    flip = np.diag([1.0, -1.0, -1.0])
+    op = prim.AddTransformOp()
+    op.Set(_matrix(A @ flip, b))
+    if recording.rotations:
+        from pxr import Usd
+
+        # A turning camera: its orientation per frame (x_frame = R · x_camera, so camera → world is A · Rᵀ).
+        lo, hi = recording.frame_range
+        for f, R in sorted(recording.rotations.items()):
+            if lo <= f <= hi:
+                op.Set(_matrix(A @ R.T @ flip, b), Usd.TimeCode(float(f)))
     prim.GetPrim().SetCustomDataByKey("wtrack:image_size", Gf.Vec2i(width, height))

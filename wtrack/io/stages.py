@@ -35,9 +35,10 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
     return False
 
 
-def pipelined(source, detector, max_frames: int | None = None, depth: int = DEPTH) -> Iterator[tuple]:
+def pipelined(source, detector, max_frames: int | None = None, depth: int = DEPTH, motion=None) -> Iterator[tuple]:
     """Yield (detections, image, detection ms, decode ms) per frame of ``source`` (a :class:`FrameSource`), decoding
-    and detecting ahead of the caller in two threads."""
+    and detecting ahead of the caller in two threads. ``motion`` (a :class:`wtrack.io.motion.CameraRotation`), when
+    given, sets each frame's camera rotation in the detection thread (its time counts as detection)."""
     stop = threading.Event()
     decoded: queue.Queue = queue.Queue(maxsize=depth)
     detected: queue.Queue = queue.Queue(maxsize=depth)
@@ -73,6 +74,8 @@ def pipelined(source, detector, max_frames: int | None = None, depth: int = DEPT
             try:
                 t = time.perf_counter()
                 det = detector(img, index=i)
+                if motion is not None:
+                    det = motion(img, det)
                 det_ms = (time.perf_counter() - t) * 1e3
             except BaseException as e:  # noqa: BLE001
                 _put(detected, _Failed(e), stop)
@@ -101,7 +104,7 @@ def pipelined(source, detector, max_frames: int | None = None, depth: int = DEPT
             th.join(timeout=5)
 
 
-def sequential(source, detector, max_frames: int | None = None) -> Iterator[tuple]:
+def sequential(source, detector, max_frames: int | None = None, motion=None) -> Iterator[tuple]:
     """The same items as :func:`pipelined`, one stage after the other in the caller's thread (for comparison)."""
     it = iter(source)
     while True:
@@ -115,4 +118,6 @@ def sequential(source, detector, max_frames: int | None = None) -> Iterator[tupl
         dec_ms = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
         det = detector(img, index=i)
+        if motion is not None:
+            det = motion(img, det)
         yield det, img, (time.perf_counter() - t) * 1e3, dec_ms
