@@ -293,6 +293,38 @@ def test_pages_that_go_silent_or_vanish_are_dropped_and_live_ones_kept(monkeypat
         server.close()
 
 
+def test_a_camera_change_reaches_every_page_even_one_that_skipped_it(monkeypatch):
+    """The self-calibration moves the world: each page gets one ``camera`` message with the new scene before the next
+    frame, also a page whose frames were being skipped when it happened (it gets it once it takes frames again)."""
+    from websockets.sync.client import connect
+
+    from wtrack import Camera
+    from wtrack.live import websocket as ws_module
+
+    scene = _scene()
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
+    states = tracker.update(scene.frames[0])
+    server = live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
+    c = tracker.camera
+    moved = Camera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, R=c.R, t=c.t + np.array([0.0, 0.0, 0.5]))
+    try:
+        with connect(f"ws://127.0.0.1:{server.port}/stream") as ws:
+            hello = json.loads(ws.recv(timeout=5))
+            server.send(0, states, tracker.camera)
+            assert json.loads(ws.recv(timeout=5))["type"] == "frame"  # same world: no camera message
+            monkeypatch.setattr(ws_module, "WRITE_LIMIT", -1)  # as if this page had fallen behind
+            server.send(1, states, moved)
+            monkeypatch.setattr(ws_module, "WRITE_LIMIT", 1 << 20)
+            server.send(2, states, moved)
+            got = [json.loads(ws.recv(timeout=5)) for _ in range(2)]
+            assert [m["type"] for m in got] == ["camera", "frame"] and got[1]["index"] == 2
+            assert got[0]["scene"]["camera"] != hello["scene"]["camera"]
+            server.send(3, states, moved)
+            assert json.loads(ws.recv(timeout=5))["index"] == 3  # once only
+    finally:
+        server.close()
+
+
 def test_serve_port_in_use_and_bad_addresses():
     scene = _scene()
     tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")

@@ -44,7 +44,7 @@ keep its side open after ours closed."""
 class _Connection:
     """One client socket with its WebSocket protocol state; ``lock`` serialises writes from the two threads."""
 
-    __slots__ = ("sock", "protocol", "out", "lock", "heard", "pinged", "eof", "events", "shut_at")
+    __slots__ = ("sock", "protocol", "out", "lock", "heard", "pinged", "eof", "events", "shut_at", "scene")
 
     def __init__(self, sock: socket.socket, protocol) -> None:
         self.sock, self.protocol = sock, protocol
@@ -54,6 +54,7 @@ class _Connection:
         self.eof = False  # the protocol ended its side (after an HTTP response, a close): half-close once flushed
         self.events = selectors.EVENT_READ  # what the server's selector waits for on this socket
         self.shut_at: float | None = None  # when our side was half-closed (the peer gets CLOSE_GRACE to close its own)
+        self.scene: dict | None = None  # the scene this page has (a page that skipped a camera change gets it later)
 
     def write(self) -> bool:
         """Move the protocol's outgoing bytes to the socket without blocking (caller holds ``lock``); what the
@@ -161,12 +162,11 @@ class LiveServer:
                 self.message(frame_index, states, camera, t_read)
             return
         item = self.message(frame_index, states, camera, t_read)
-        texts = []
-        if "scene" in item:
-            texts.append(json.dumps({"type": "camera", "scene": item.pop("scene")}).encode())
+        item.pop("scene", None)
+        scene, camera_text = self.scene, None
         item["t_sent"] = time.time()
         item["dropped"] = self.dropped
-        texts.append(json.dumps(item, separators=(",", ":")).encode())
+        text = json.dumps(item, separators=(",", ":")).encode()
         delivered = False
         for c in clients:
             with c.lock:
@@ -175,8 +175,12 @@ class LiveServer:
                     continue
                 if c.protocol.state is not self._open:  # closing: the server's thread removes it
                     continue
-                for text in texts:
-                    c.protocol.send_text(text)
+                if c.scene is not scene:  # the world moved since this page's last message: the new floor first
+                    if camera_text is None:
+                        camera_text = json.dumps({"type": "camera", "scene": scene}).encode()
+                    c.protocol.send_text(camera_text)
+                    c.scene = scene
+                c.protocol.send_text(text)
                 if c.write():
                     self.sent += 1
                     delivered = True
@@ -289,7 +293,8 @@ class LiveServer:
             response = c.protocol.accept(request)
             c.protocol.send_response(response)
             if response.status_code == 101:
-                c.protocol.send_text(json.dumps({"type": "hello", "scene": self.scene}).encode())
+                c.scene = self.scene
+                c.protocol.send_text(json.dumps({"type": "hello", "scene": c.scene}).encode())
                 self._clients = (*self._clients, c)
             return
         if path in ("/", "/index.html"):
