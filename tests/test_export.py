@@ -45,16 +45,23 @@ def _world_joints(rec, track):
 
 
 def test_export_joints_are_the_tracked_joints(tracked):
-    """Once the height estimate has settled, the exported skeleton's joints are exactly the online ones."""
+    """The exported skeleton has the online pose: the root exactly and every bone's direction, with one set of bone
+    lengths per track — the final size and segment scales, which online still settle (the size's median takes the
+    upright frames' ground-plane estimates all along the track), so lengths agree to within a couple of percent."""
     rec, _ = tracked
+    parent = rec.skeleton.joint_parent
+    child = np.arange(len(parent))[parent >= 0]
     for track in rec.tracks.values():
         joints, _ = rec.skeleton_pose(track)
         online = np.asarray(track.joints_cam)
-        settled = np.asarray(track.frames) - track.frames[0] >= TrackerConfig().size_frames
-        # Exports use the final segment lengths; online they still settle slowly after the height has (the floor
-        # contact term moves them by up to 0.2 mm here).
-        np.testing.assert_allclose(joints[settled], online[settled], atol=2e-4)
         np.testing.assert_allclose(joints[:, 0], online[:, 0], atol=1e-5)  # the root is never changed
+        settled = np.asarray(track.frames) - track.frames[0] >= TrackerConfig().size_frames
+        a = joints[settled][:, child] - joints[settled][:, parent[child]]
+        b = online[settled][:, child] - online[settled][:, parent[child]]
+        la, lb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+        cos = np.sum(a * b, axis=-1) / np.maximum(la * lb, 1e-12)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.1
+        np.testing.assert_allclose(la, lb, rtol=0.02)
 
 
 def test_usd_joint_world_transforms_match_tracked_joints(tracked, tmp_path):

@@ -361,3 +361,25 @@ def test_known_heights_per_track_id_are_the_exported_heights():
     assert abs(by_id[ids[2]].height - free[ids[2]]) < 0.02  # the third is sized as without the option
     with pytest.raises(ValueError, match="expected ID:METRES"):
         TrackerConfig(heights="0:7")
+
+
+def test_a_person_first_seen_crouching_is_sized_again_once_upright():
+    """Sized from ground-plane estimates of crouching frames a person comes out far too short; the frames in which
+    the fit stands upright size them again (``size_upright``), which sizing from the first frames alone never does."""
+    import dataclasses
+
+    crouch = make_scene([PersonSpec(1.80, (0.0, 5.0), (0.0, 5.0), motion="crouch")], 20, layout="coco17", seed=1,
+                        noise_px=0.5)  # fmt: skip
+    stand = make_scene([PersonSpec(1.80, (0.0, 5.0), (0.0, 5.0), motion="stand")], 60, layout="coco17", seed=2,
+                       noise_px=0.5)  # fmt: skip
+    frames = [dataclasses.replace(d, index=i) for i, d in enumerate(crouch.frames + stand.frames)]
+
+    def size(upright: bool) -> float:
+        tracker = Tracker(crouch.camera, TrackerConfig(size_upright=upright, confirm_frames=1), layout="coco17")
+        for det in frames:
+            states = tracker.update(det)
+        assert len(states) == 1
+        return float(states[0].size)
+
+    assert abs(size(True) / 1.80 - 1) < 0.03
+    assert size(False) < 1.3  # the crouch's estimates, kept for good

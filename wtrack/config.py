@@ -126,6 +126,9 @@ class TrackerConfig:
     a track's skeleton is sized so that its exported height (segment scales included) is the given one."""
     size_frames: int = 15
     """Frames over which a ground-plane height estimate is refined (median) after a track appears."""
+    size_upright: bool = True
+    """After ``size_frames``, keep refining the size (median) from the frames in which the track's fit stands upright:
+    a person first seen crouching, partly hidden or far away is sized again as the track goes on."""
     depth_fraction: float | None = None
     """Eq. 2's H_trs3D as a fraction of size; None takes the skeleton's own torso length (paper: 0.3)."""
     lost_velocity_decay: float = 0.7

@@ -145,6 +145,11 @@ detector."""
 HYPOTHESIS_MARGIN = 0.05
 """A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
 
+UPRIGHT_FRACTION = 0.95
+"""A fit whose top joint stands this fraction of its rest height above its lowest joint counts as upright."""
+MAX_SIZE_SAMPLES = 120
+"""Size samples kept per track (the median over at most this many: a cost that does not grow with the track)."""
+
 
 def _subset(cand: Candidates, cols: np.ndarray) -> Candidates:
     """The candidates ``cols`` of ``cand`` (occluder indices renumbered, -1 where the occluder is not among them)."""
@@ -471,7 +476,7 @@ class Tracker:
         self._update_appearance(frame.candidates, frame.det_of_slot, solve)
         frame.confirmed = self._confirm(solve)
         self._merge(kp, frame.w, solve)
-        self._refine_sizes(frame.candidates, frame.matches)
+        self._refine_sizes(frame.candidates, frame.matches, joints)
         self._keep_known_heights(np.nonzero(solve)[0])
         self._self_calibrate(frame)
         confirmed_solved = np.nonzero(solve & (sl.id >= 0) & ~sl.tentative)[0]
@@ -1019,16 +1024,23 @@ class Tracker:
             if abs(got / want - 1.0) > 0.003:
                 self._set_size(int(s), float(sl.size[s]) * want / got)
 
-    def _refine_sizes(self, cand: Candidates, matches: np.ndarray) -> None:
-        """Median of the ground-plane size over a track's first ``size_frames`` frames (paper §4.1, made robust)."""
+    def _refine_sizes(self, cand: Candidates, matches: np.ndarray, joints: np.ndarray) -> None:
+        """Median of the ground-plane size over a track's first ``size_frames`` frames (paper §4.1, made robust),
+        and after them over the frames in which its fit stands upright (``size_upright``)."""
         cfg, sl = self.config, self.slots
         if not (cfg.adapt_size and self.camera.has_extrinsics and len(matches)):
             return
         m = matches[:, 0]
         # Tried and measured worse on wtrack eval: skipping samples of candidates that occlude or are occluded by
         # another (four scenes at realistic noise: 74.2 → 76.2 mm), and sampling beyond size_frames until that many
-        # samples (a dancer whose first 30 frames gave none was then sized 0.97 m from three odd poses).
-        keep = ~sl.fixed_size[m] & (sl.age[m] - sl.size_from[m] < cfg.size_frames)
+        # samples (a dancer whose first 30 frames gave none was then sized 0.97 m from three odd poses); sampling
+        # every frame of the track (heights 43 → 65 mm at low noise: crouches, kicks and jumps as samples); zeroing
+        # the segment scales when the size moved by > 5% from the one they were fitted under (realistic noise
+        # MPJPE 81 → 85 mm: the scales carry the person's proportions, not only the size's error).
+        keep = sl.age[m] - sl.size_from[m] < cfg.size_frames
+        if cfg.size_upright:
+            keep |= self._upright(joints[m], sl.size[m])
+        keep &= ~sl.fixed_size[m]
         slots, m_idx = matches[keep, 0], matches[keep, 1]
         if len(slots) == 0:
             return
@@ -1037,10 +1049,24 @@ class Tracker:
                                (skel.size_min, skel.size_max))  # fmt: skip
         for s, e in zip(slots, est, strict=True):
             if np.isfinite(e):
-                sl.size_samples[s].append(float(e))
-                med = float(np.median(sl.size_samples[s]))
+                samples = sl.size_samples[s]
+                samples.append(float(e))
+                if len(samples) > MAX_SIZE_SAMPLES:  # the oldest upright sample goes (the first frames' stay)
+                    del samples[cfg.size_frames]
+                if len(samples) > cfg.size_frames and len(samples) % 5:
+                    continue  # after the first frames the median moves slowly: taken every fifth sample (its cost)
+                med = float(np.median(samples))
                 if abs(med - sl.size[s]) > 0.003 * sl.size[s]:
                     self._set_size(int(s), med)
+
+    def _upright(self, joints: np.ndarray, size: np.ndarray) -> np.ndarray:
+        """Per fitted person (joints [N, J, 3] camera frame, size [N] m): its top joint stands at least
+        ``UPRIGHT_FRACTION`` of its rest height above its lowest joint (standing or walking, not crouching, kicking
+        or lying), so that a ground-plane size estimate holds."""
+        rest = self.skeleton.rest_joint_positions(1.0)[:, 1]
+        top = int(np.argmax(rest))
+        h = joints @ self.camera.up_cam
+        return h[:, top] - h.min(1) >= UPRIGHT_FRACTION * (rest[top] - rest.min()) * size
 
     def _self_calibrate(self, frame: Frame) -> None:
         """Feed the frame's candidates (with the ids of the tracks they matched) to the self-calibration and, every
