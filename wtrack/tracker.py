@@ -495,7 +495,13 @@ class Tracker:
         confidence = np.where(wsum > 0, np.clip(energy / np.maximum(wsum, 1e-12), 0.0, 1.0), 0.0)
         src = frame.candidates.source
         out = []
-        for s in self._reported():
+        reported = np.asarray(self._reported(), dtype=np.int64)
+        # Per person only what differs: the world joints and statures of everyone reported in one call each.
+        shown = joints[reported] if frame.pred_px is not None else np.where(
+            solve[reported][:, None, None], joints[reported], 0.0)  # fmt: skip
+        worlds = self.camera.cam_to_world(shown) if self.camera.has_extrinsics else None
+        statures = self.skeleton.stature(sl.size[reported], sl.hist1[reported])
+        for r, s in enumerate(reported):
             if solve[s]:
                 jc, kps, res, conf_s = joints[s], kp[s], residual[s], float(confidence[s])
                 new = frame.confirmed[s] or (frame.is_new[s] and cfg.confirm_frames <= 1)
@@ -513,7 +519,7 @@ class Tracker:
                     size=float(sl.size[s]),
                     dof=sl.hist1[s].copy(),
                     joints_cam=jc.copy(),
-                    joints_world=self.camera.cam_to_world(jc) if self.camera.has_extrinsics else None,
+                    joints_world=worlds[r] if worlds is not None else None,
                     keypoints_2d=kps.copy(),
                     residuals=res,
                     confidence=conf_s,
@@ -521,7 +527,7 @@ class Tracker:
                     time_since_update=int(sl.time_since_update[s]),
                     detection=det_index,
                     root_base=sl.base[s].copy(),
-                    stature=float(self.skeleton.stature(sl.size[s], sl.hist1[s])),
+                    stature=float(statures[r]),
                     joint_quats=quats[s].copy() if frame.pred_px is not None or solve[s] else None,
                 )
             )
