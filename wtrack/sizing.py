@@ -1,4 +1,5 @@
-"""Sizing (paper §4.1): each person's size (stature) from the ground plane, refined over a track's first frames.
+"""Sizing (paper §4.1): each person's size (stature) from the ground plane, refined over a track's first frames and
+then over the frames in which its fit stands upright (:meth:`wtrack.Tracker` ``_refine_sizes``).
 
 A person's skeleton is the anthropometric table scaled by the size; :mod:`wtrack.model` turns a size into bone
 and keypoint offsets. Monocular scale is otherwise ambiguous: without extrinsics the size is the caller's or the
