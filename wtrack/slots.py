@@ -5,13 +5,15 @@ Slot s is row s of every array here and of the kernels' Data; a free slot has ``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from .appearance import SIZE as APPEARANCE_SIZE
 
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
+MAX_SIZE_SAMPLES = 120
+"""Size samples kept per track (the median over at most this many: a cost that does not grow with the track)."""
 
 
 @dataclass
@@ -24,7 +26,10 @@ class Slots:
         time_since_update: frames since the track was last matched (0 when matched this frame), int64.
         size: the person's size (height) [m].
         fixed_size: the size was given (by the caller or the config) and is not re-estimated, bool.
-        size_samples: per slot, the ground-plane size estimates [m] so far (their median is the size).
+        size_samples: per slot, the ground-plane size estimates [m] so far, NaN where none (their median is the
+            size): the first ``size_frames`` in place, the later ones (upright frames) in a ring after them,
+            [capacity, MAX_SIZE_SAMPLES].
+        size_count: how many samples the slot's sizing has taken (beyond MAX_SIZE_SAMPLES the ring overwrites), int64.
         size_from: the age at which the current sizing began (0, or when the floor became known), int64.
         hist1, hist2: the pose [m, rad] at the last and the second-last update, [capacity, D].
         hist_n: how many poses the history holds (0, 1 or 2+), int64.
@@ -60,7 +65,8 @@ class Slots:
     overlap: np.ndarray
     app: np.ndarray
     app_n: np.ndarray
-    size_samples: list[list[float]] = field(default_factory=list)
+    size_samples: np.ndarray
+    size_count: np.ndarray
 
     @classmethod
     def empty(cls, capacity: int, dof_count: int, joint_count: int, keypoint_count: int) -> Slots:
@@ -87,7 +93,8 @@ class Slots:
             overlap=np.zeros(n, dtype=np.int64),
             app=np.zeros((n, APPEARANCE_SIZE)),
             app_n=np.zeros(n, dtype=np.int64),
-            size_samples=[[] for _ in range(n)],
+            size_samples=np.full((n, MAX_SIZE_SAMPLES), np.nan),
+            size_count=np.zeros(n, dtype=np.int64),
         )
 
     @property
@@ -113,4 +120,3 @@ class Slots:
             if isinstance(value, np.ndarray):
                 getattr(new, f.name)[:old] = value
                 setattr(self, f.name, getattr(new, f.name))
-        self.size_samples = self.size_samples + new.size_samples[old:]

@@ -43,7 +43,7 @@ from .placement import facing_bases, root_from_torso
 from .roles import LayoutRoles, group_mean
 from .sizing import size_from_ground
 from .skeleton import Skeleton, load_skeleton
-from .slots import Slots
+from .slots import MAX_SIZE_SAMPLES, Slots
 from .types import Detections, PersonState, TrackStatus
 
 
@@ -147,8 +147,6 @@ HYPOTHESIS_MARGIN = 0.05
 
 UPRIGHT_FRACTION = 0.95
 """A fit whose top joint stands this fraction of its rest height above its lowest joint counts as upright."""
-MAX_SIZE_SAMPLES = 120
-"""Size samples kept per track (the median over at most this many: a cost that does not grow with the track)."""
 
 
 def _subset(cand: Candidates, cols: np.ndarray) -> Candidates:
@@ -954,7 +952,10 @@ class Tracker:
             if int(sl.id[s]) in known:  # a stature the user gave for this id: kept (see _keep_known_heights)
                 size[i], fixed[i] = known[int(sl.id[s])], True
             sl.fixed_size[s] = fixed[i]
-            sl.size_samples[s] = [] if fixed[i] or not np.isfinite(size[i]) else [float(size[i])]
+            sl.size_samples[s] = np.nan
+            sl.size_count[s] = 0 if fixed[i] or not np.isfinite(size[i]) else 1
+            if sl.size_count[s]:
+                sl.size_samples[s, 0] = size[i]
             self._set_size(s, float(size[i]))
             init = np.zeros(skel.dof_count)
             init[0:3] = root[i]
@@ -1053,17 +1054,29 @@ class Tracker:
         skel = self.skeleton
         est = size_from_ground(self.camera, cand.px[m_idx], cand.vis_w[m_idx], self.roles, skel.size_default,
                                (skel.size_min, skel.size_max))  # fmt: skip
-        for s, e in zip(slots, est, strict=True):
-            if np.isfinite(e):
-                samples = sl.size_samples[s]
-                samples.append(float(e))
-                if len(samples) > MAX_SIZE_SAMPLES:  # the oldest upright sample goes (the first frames' stay)
-                    del samples[cfg.size_frames]
-                if len(samples) > cfg.size_frames and len(samples) % 5:
-                    continue  # after the first frames the median moves slowly: taken every fifth sample (its cost)
-                med = float(np.median(samples))
-                if abs(med - sl.size[s]) > 0.003 * sl.size[s]:
-                    self._set_size(int(s), med)
+        ok = np.isfinite(est)
+        slots, est = slots[ok], est[ok]
+        if len(slots) == 0:
+            return
+        # The first size_frames samples stay where they are; later ones overwrite the oldest of the ring after them.
+        first = min(cfg.size_frames, MAX_SIZE_SAMPLES - 1)
+        count = sl.size_count[slots]
+        at = np.where(count < MAX_SIZE_SAMPLES, count, first + (count - first) % (MAX_SIZE_SAMPLES - first))
+        sl.size_samples[slots, at] = est
+        sl.size_count[slots] = count = count + 1
+        n = np.minimum(count, MAX_SIZE_SAMPLES)
+        # After the first frames the median moves slowly: it is taken every fifth sample (its cost, per person).
+        due = (n <= cfg.size_frames) | (n % 5 == 0)
+        rows = slots[due]
+        if len(rows) == 0:
+            return
+        # The median of each row's samples (NaN where none: sorted last), without nanmedian's per-row overhead.
+        ordered = np.sort(sl.size_samples[rows], axis=1)
+        k, i = n[due], np.arange(len(rows))
+        med = 0.5 * (ordered[i, (k - 1) // 2] + ordered[i, k // 2])
+        for s, v in zip(rows, med, strict=True):
+            if abs(v - sl.size[s]) > 0.003 * sl.size[s]:
+                self._set_size(int(s), float(v))
 
     def _upright(self, joints: np.ndarray, size: np.ndarray) -> np.ndarray:
         """Per fitted person (joints [N, J, 3] camera frame, size [N] m): its top joint stands at least
@@ -1109,5 +1122,5 @@ class Tracker:
         sl = self.slots
         redo = (sl.id >= 0) & ~sl.fixed_size
         sl.size_from[redo] = sl.age[redo]
-        for s in np.nonzero(redo)[0]:
-            sl.size_samples[s] = []
+        sl.size_samples[redo] = np.nan
+        sl.size_count[redo] = 0
