@@ -383,3 +383,18 @@ def test_a_person_first_seen_crouching_is_sized_again_once_upright():
 
     assert abs(size(True) / 1.80 - 1) < 0.03
     assert size(False) < 1.3  # the crouch's estimates, kept for good
+
+
+@pytest.mark.parametrize("size_frames", [15, 200])
+def test_size_samples_past_their_store_keep_the_size(size_frames):
+    """A track with more size samples than are kept (a ring of the latest upright ones beside the first frames'),
+    or with size_frames beyond the store, keeps a right size and never fails."""
+    from wtrack.slots import MAX_SIZE_SAMPLES
+
+    scene = make_scene([PersonSpec(1.72, (-1.5, 5.0), (1.5, 5.5), motion="walk")], MAX_SIZE_SAMPLES + 30,
+                       layout="coco17", seed=3, noise_px=0.5)  # fmt: skip
+    tracker = Tracker(scene.camera, TrackerConfig(size_frames=size_frames, confirm_frames=1), layout="coco17")
+    for det in scene.frames:
+        states = tracker.update(det)
+    assert len(states) == 1 and abs(states[0].size / 1.72 - 1) < 0.03
+    assert tracker.slots.size_count[tracker.slots.id >= 0][0] > MAX_SIZE_SAMPLES
