@@ -183,3 +183,27 @@ def test_self_calibration_under_a_turning_camera_needs_the_rotation():
     assert abs(given.camera_height / truth.camera_height - 1) < 0.02
     assert np.degrees(np.arccos(np.clip(given.up_cam @ truth.up_cam, -1, 1))) < 0.3
     assert abs(ignored.camera_height / truth.camera_height - 1) > 0.08  # the pan and roll smear the floor
+
+
+def test_npz_keypoints_carry_the_camera_rotation(tmp_path):
+    """Detections saved with their rotations and read back give the same tracking as the originals; a damaged
+    rotation array is a one-line error naming the file."""
+    from wtrack.io.keypoints import read_npz, write_npz
+
+    people = [PersonSpec(1.75, (-0.8, 5.0), (-0.8, 5.0))]
+    scene = make_scene(people, 20, layout="coco17", fps=30.0, noise_px=0.5, seed=3)
+    turned = _turned(scene, scene.camera, _turns(20))
+    path = write_npz(tmp_path / "kp.npz", turned, fps=30.0)
+    back = read_npz(path).frames
+    assert all(np.allclose(a.rotation, b.rotation, atol=1e-6) for a, b in zip(turned, back, strict=True))
+    cfg = TrackerConfig(confirm_frames=1)
+    one, two = Tracker(scene.camera, cfg, layout="coco17"), Tracker(scene.camera, cfg, layout="coco17")
+    for a, b in zip(turned, back, strict=True):
+        sa, sb = one.update(a), two.update(b)
+    np.testing.assert_allclose(sa[0].joints_world, sb[0].joints_world, atol=2e-3)
+    with np.load(path) as z:
+        arrays = dict(z)
+    arrays["camera_rotation"] = arrays["camera_rotation"][:, :2]
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ValueError, match="bad.npz: 'camera_rotation' must hold one 3x3 rotation matrix per frame"):
+        read_npz(tmp_path / "bad.npz")

@@ -154,7 +154,8 @@ def read_coco_results(path: str | Path) -> KeypointSequence:
 
 
 def write_npz(path: str | Path, frames: list[Detections], *, fps: float | None = None) -> Path:
-    """Write Detections to the wtrack NPZ format (all frames in one file)."""
+    """Write Detections to the wtrack NPZ format (all frames in one file); a turning camera's per-frame
+    :attr:`Detections.rotation` travels along (``camera_rotation`` [F, 3, 3]) when every frame has one."""
     if not frames:
         raise ValueError("write_npz: no frames")
     layout = frames[0].layout
@@ -169,8 +170,12 @@ def write_npz(path: str | Path, frames: list[Detections], *, fps: float | None =
     p = Path(path)
     with np.errstate(over="ignore"):  # coordinates beyond float32 become ±inf: missing, as on reading
         keypoints = np.concatenate(kps).astype(np.float32)
+    extra = {}
+    if all(d.rotation is not None for d in frames):
+        extra["camera_rotation"] = np.stack([d.rotation for d in frames])
     np.savez_compressed(
         p,
+        **extra,
         frames=np.array(idx, dtype=np.int64),
         keypoints=keypoints,
         confidence=np.concatenate(conf).astype(np.float32),
@@ -216,10 +221,20 @@ def read_npz(path: str | Path) -> KeypointSequence:
         if v.dtype.kind not in "fiu" or v.size != 1:
             raise ValueError(f"{p}: 'fps' must be a number")
         fps = float(v.reshape(-1)[0]) if np.isfinite(v).all() and float(v.reshape(-1)[0]) > 0 else None
+    rotation = arrays.get("camera_rotation")
+    if rotation is not None:
+        r = np.asarray(rotation, dtype=np.float64) if rotation.dtype.kind in "fiu" else None
+        ok = r is not None and r.shape == (len(indices), 3, 3) and np.isfinite(r).all()
+        if not ok or not np.allclose(r @ np.swapaxes(r, 1, 2), np.eye(3), atol=1e-4):
+            raise ValueError(f"{p}: 'camera_rotation' must hold one 3x3 rotation matrix per frame")
+        # float32 on disk: re-orthonormalised so that the Detections' own check (1e-6) holds
+        u, _, vt = np.linalg.svd(r)
+        rotation = u @ vt
     out = []
-    for i in indices:
+    for n, i in enumerate(indices):
         m = f == i
-        out.append(Detections(kp[m].astype(np.float64), conf[m].astype(np.float64), layout, index=int(i)))
+        out.append(Detections(kp[m].astype(np.float64), conf[m].astype(np.float64), layout, index=int(i),
+                              rotation=None if rotation is None else rotation[n]))  # fmt: skip
     return KeypointSequence(out, layout, str(p), fps=fps)
 
 
