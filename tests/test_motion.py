@@ -119,7 +119,8 @@ def test_a_turning_camera_keeps_standing_people_still_in_the_world():
     assert min(sweep) > 0.4, sweep  # without the rotation the pan moves them by half a metre and more
 
 
-def test_cli_rotating_camera_writes_per_frame_orientation(tmp_path, capsys):
+@pytest.mark.parametrize("stages", ["--no-pipeline", "--pipeline"])
+def test_cli_rotating_camera_writes_per_frame_orientation(tmp_path, capsys, stages):
     """``--camera-motion rotating`` on a panning video: the result JSON's frames carry the camera's orientation,
     the USD camera is time-sampled; keypoint input is refused in one line."""
     from pxr import Usd, UsdGeom
@@ -134,7 +135,7 @@ def test_cli_rotating_camera_writes_per_frame_orientation(tmp_path, capsys):
     writer.release()
     model = yolo_pose_model(tmp_path / "m.onnx", [(32.0, 32.0, 40.0, 0.9)])
     out, usd = tmp_path / "r.json", tmp_path / "r.usda"
-    rc = main(["track", str(video), "--model", str(model), "--fov", "60", "--camera-motion", "rotating",
+    rc = main(["track", str(video), "--model", str(model), "--fov", "60", "--camera-motion", "rotating", stages,
                "--out", str(out), "--usd", str(usd), "--preview", str(tmp_path / "p.mp4"), "--quiet"])  # fmt: skip
     assert rc == 0
     doc = json.loads(out.read_text())
