@@ -222,6 +222,14 @@ def test_websocket_stream_matches_the_tracked_joints():
     assert server.dropped == 0
 
 
+def _serving_one_frame():
+    """A tracker with its first frame's states and a live server on a free port (close it when done)."""
+    scene = _scene()
+    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
+    states = tracker.update(scene.frames[0])
+    return tracker, states, live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
+
+
 def test_a_client_that_does_not_read_is_skipped_not_waited_for(monkeypatch):
     """A page that stops reading: its frames are dropped (counted) and send() never waits for it."""
     from websockets.sync.client import connect
@@ -229,10 +237,7 @@ def test_a_client_that_does_not_read_is_skipped_not_waited_for(monkeypatch):
     from wtrack.live import websocket as ws_module
 
     monkeypatch.setattr(ws_module, "WRITE_LIMIT", 4096)
-    scene = _scene()
-    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
-    states = tracker.update(scene.frames[0])
-    server = live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
+    tracker, states, server = _serving_one_frame()
     try:
         with connect(f"ws://127.0.0.1:{server.port}/stream", max_queue=1, close_timeout=0.5) as ws:
             ws.recv(timeout=10)  # the hello, then nothing more is read
@@ -267,10 +272,7 @@ def test_pages_that_go_silent_or_vanish_are_dropped_and_live_ones_kept(monkeypat
 
     monkeypatch.setattr(ws_module, "PING_INTERVAL", 0.1)
     monkeypatch.setattr(ws_module, "PING_TIMEOUT", 0.5)
-    scene = _scene()
-    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
-    states = tracker.update(scene.frames[0])
-    server = live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
+    tracker, states, server = _serving_one_frame()
     try:
         with pytest.raises(urllib.error.HTTPError, match="404"):
             urllib.request.urlopen(server.url + "nothing", timeout=5)
@@ -301,10 +303,7 @@ def test_a_camera_change_reaches_every_page_even_one_that_skipped_it(monkeypatch
     from wtrack import Camera
     from wtrack.live import websocket as ws_module
 
-    scene = _scene()
-    tracker = Tracker(scene.camera, REPORT_AT_ONCE, layout="body25")
-    states = tracker.update(scene.frames[0])
-    server = live.live_server(tracker.skeleton, tracker.camera, FPS, "127.0.0.1:0")
+    tracker, states, server = _serving_one_frame()
     c = tracker.camera
     moved = Camera(c.fx, c.fy, c.cx, c.cy, c.width, c.height, R=c.R, t=c.t + np.array([0.0, 0.0, 0.5]))
     try:

@@ -80,6 +80,8 @@ def test_frames_without_background_keep_the_last_orientation():
     assert est.held == 1 and np.allclose(det.rotation, kept)
     with pytest.raises(ValueError, match="rotation must be a 3x3 rotation"):
         Detections.empty(17).__class__(np.zeros((0, 17, 2)), np.zeros((0, 17)), rotation=np.eye(3) * 2)
+    with pytest.raises(ValueError, match="rotation must be a 3x3 rotation"):  # a mirror is not a rotation
+        Detections(np.zeros((0, 17, 2)), np.zeros((0, 17)), rotation=np.diag([1.0, 1.0, -1.0]))
 
 
 def _turned(scene, cam: Camera, turns: list[np.ndarray]) -> list[Detections]:
@@ -208,3 +210,7 @@ def test_npz_keypoints_carry_the_camera_rotation(tmp_path):
     np.savez(tmp_path / "bad.npz", **arrays)
     with pytest.raises(ValueError, match="bad.npz: 'camera_rotation' must hold one 3x3 rotation matrix per frame"):
         read_npz(tmp_path / "bad.npz")
+    arrays["camera_rotation"] = np.tile(np.diag([1.0, 1.0, -1.0]), (len(arrays["frame_indices"]), 1, 1))
+    np.savez(tmp_path / "mirror.npz", **arrays)
+    with pytest.raises(ValueError, match="mirror.npz: 'camera_rotation' must hold one 3x3 rotation"):
+        read_npz(tmp_path / "mirror.npz")

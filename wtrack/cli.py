@@ -710,8 +710,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "runs on the GPU; on a small CPU the detector already uses every core)")  # fmt: skip
     t.add_argument("--camera-motion", choices=["still", "rotating"], default="still",
                    help="video input: rotating follows a camera that pans or tilts (handheld, a pan-tilt head) from "
-                   "the background and keeps the world, the floor and the people still in it (about 6 ms a frame); "
-                   "still: the camera does not turn (default)")  # fmt: skip
+                   "the background and keeps the world, the floor and the people still in it (6-10 ms a frame on a "
+                   "small CPU); still: the camera does not turn (default)")  # fmt: skip
     t.add_argument(
         "--offline",
         action="store_true",

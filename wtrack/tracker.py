@@ -259,6 +259,8 @@ class Tracker:
         self._contact = contact_keypoints(self.skeleton, layout)
         self._hyp_poses = hypothesis_poses(self.skeleton)
         self._scale_dofs = self.skeleton.dof_kind == DofKind.SCALE
+        rest = self.skeleton.rest_joint_positions(1.0)[:, 1]
+        self._upright_extent = (int(np.argmax(rest)), float(rest.max() - rest.min()))  # top joint, its rest height
         self.transfer = Transfer()
         self._shared = shared_data is not None
         self._ids_issued = 0
@@ -493,7 +495,7 @@ class Tracker:
         confidence = np.where(wsum > 0, np.clip(energy / np.maximum(wsum, 1e-12), 0.0, 1.0), 0.0)
         src = frame.candidates.source
         out = []
-        reported = np.asarray(self._reported(), dtype=np.int64)
+        reported = self._reported()
         # Per person only what differs: the world joints and statures of everyone reported in one call each.
         shown = joints[reported] if frame.pred_px is not None else np.where(
             solve[reported][:, None, None], joints[reported], 0.0)  # fmt: skip
@@ -1082,10 +1084,9 @@ class Tracker:
         """Per fitted person (joints [N, J, 3] camera frame, size [N] m): its top joint stands at least
         ``UPRIGHT_FRACTION`` of its rest height above its lowest joint (standing or walking, not crouching, kicking
         or lying), so that a ground-plane size estimate holds."""
-        rest = self.skeleton.rest_joint_positions(1.0)[:, 1]
-        top = int(np.argmax(rest))
+        top, extent = self._upright_extent
         h = joints @ self.camera.up_cam
-        return h[:, top] - h.min(1) >= UPRIGHT_FRACTION * (rest[top] - rest.min()) * size
+        return h[:, top] - h.min(1) >= UPRIGHT_FRACTION * extent * size
 
     def _self_calibrate(self, frame: Frame) -> None:
         """Feed the frame's candidates (with the ids of the tracks they matched) to the self-calibration and, every

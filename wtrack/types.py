@@ -72,7 +72,8 @@ class Detections:
             self.appearance = a
         if self.rotation is not None:
             r = np.asarray(self.rotation, dtype=np.float64)
-            if r.shape != (3, 3) or not np.all(np.isfinite(r)) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
+            ok = r.shape == (3, 3) and np.all(np.isfinite(r))
+            if not (ok and np.allclose(r @ r.T, np.eye(3), atol=1e-6) and np.linalg.det(r) > 0):
                 raise ValueError("rotation must be a 3x3 rotation matrix")
             self.rotation = r
 

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..record import Recording
 from .common import atomic_path
@@ -20,8 +21,6 @@ def _r(a: np.ndarray, nd: int = 5) -> list:
 def _frame(index: int, persons: list, rotations: dict) -> dict:
     out = {"index": index}
     if index in rotations:
-        from scipy.spatial.transform import Rotation
-
         out["camera_rotation"] = _r(Rotation.from_matrix(rotations[index]).as_quat(), 6)
     out["persons"] = persons
     return out

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..files import load_json
 from ..types import Detections
@@ -225,11 +226,11 @@ def read_npz(path: str | Path) -> KeypointSequence:
     if rotation is not None:
         r = np.asarray(rotation, dtype=np.float64) if rotation.dtype.kind in "fiu" else None
         ok = r is not None and r.shape == (len(indices), 3, 3) and np.isfinite(r).all()
-        if not ok or not np.allclose(r @ np.swapaxes(r, 1, 2), np.eye(3), atol=1e-4):
+        ok = ok and np.allclose(r @ np.swapaxes(r, 1, 2), np.eye(3), atol=1e-4) and (np.linalg.det(r) > 0).all()
+        if not ok:
             raise ValueError(f"{p}: 'camera_rotation' must hold one 3x3 rotation matrix per frame")
-        # float32 on disk: re-orthonormalised so that the Detections' own check (1e-6) holds
-        u, _, vt = np.linalg.svd(r)
-        rotation = u @ vt
+        # float32 on disk: the nearest rotations, so that the Detections' own check (1e-6) holds
+        rotation = Rotation.from_matrix(r).as_matrix()
     out = []
     for n, i in enumerate(indices):
         m = f == i

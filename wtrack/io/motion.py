@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..camera import Camera
 from ..types import Detections
@@ -100,7 +101,6 @@ class CameraRotation:
 
 
 def _orthonormal(m: np.ndarray) -> np.ndarray:
-    """The rotation nearest to ``m`` (up to its scale): a homography in normalised coordinates is ΔR up to scale."""
-    u, _, vt = np.linalg.svd(m)
-    r = u @ vt
-    return r if np.linalg.det(r) > 0 else -r
+    """The rotation nearest to ``m`` up to its scale, of either sign (a homography in normalised coordinates is ΔR up
+    to a scale; scipy takes the nearest rotation of a positive multiple)."""
+    return Rotation.from_matrix(m * np.sign(np.linalg.det(m))).as_matrix()
