@@ -34,16 +34,21 @@ def test_floor_contact_keeps_a_standing_person_on_the_floor_and_in_place():
     """A person standing still, seen with noisy keypoints: with the floor terms the lowest foot stays at the floor
     (within 3 cm of the truth in 80% of frames, against 11% without them; the synthetic person stands 1.7 cm into
     the floor), and under the undamped (paper's) motion prediction the distance along the viewing ray jitters less
-    (measured: 0.77 times as much)."""
+    (over four noise draws 0.69 times as much on average; one draw alone ranges 0.57-0.86)."""
     scene = make_scene([PersonSpec(1.75, (0.8, 6.0), (0.8, 6.0), motion="stand", facing=-2.0)], 90, layout="body25",
                        noise_px=NOISE_PX, seed=5)  # fmt: skip
     low, _ = _track(TrackerConfig(), scene)
     low_off, _ = _track(TrackerConfig(w_floor=0.0, w_contact=0.0), scene)
     on_floor = np.mean(np.abs(low) < FLOOR_TOL_M)
     assert on_floor >= 0.8 and on_floor > 2 * np.mean(np.abs(low_off) < FLOOR_TOL_M)
-    _, depth = _track(TrackerConfig(velocity_damping=1.0), scene)
-    _, depth_off = _track(TrackerConfig(velocity_damping=1.0, w_floor=0.0, w_contact=0.0), scene)
-    assert np.std(depth) < 0.8 * np.std(depth_off)
+    ratios = []
+    for seed in (5, 1, 2, 3):
+        scene = make_scene([PersonSpec(1.75, (0.8, 6.0), (0.8, 6.0), motion="stand", facing=-2.0)], 90,
+                           layout="body25", noise_px=NOISE_PX, seed=seed)  # fmt: skip
+        _, depth = _track(TrackerConfig(velocity_damping=1.0), scene)
+        _, depth_off = _track(TrackerConfig(velocity_damping=1.0, w_floor=0.0, w_contact=0.0), scene)
+        ratios.append(np.std(depth) / np.std(depth_off))
+    assert np.mean(ratios) < 0.8 and max(ratios) < 1.0, ratios
 
 
 def test_no_foot_sinks_into_the_floor():

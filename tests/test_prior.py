@@ -140,3 +140,15 @@ def test_held_out_squats_beat_their_depth_flipped_twins():
     idx = prior.dof_indices(skel.dof_names)
     real, twin = prior.energy(dof[bent][:, idx])[0], prior.energy(flipped[bent][:, idx])[0]
     assert np.all(twin > real) and np.median(twin / real) > 1.5
+
+
+@pytest.mark.skipif(not (SHARED / "data" / "mocap").is_dir(), reason="needs ../shared/data/mocap")
+def test_the_table_proportions_are_those_of_the_cmu_rig():
+    """The skeleton's shoulder width is the CMU performers' (the humeral heads' distance, not the skin-to-skin
+    biacromial breadth, which was 1.18 times wider): on CMU subject 131 (not a training clip) every measured segment
+    is within 15% of the table at the performer's stature, and the shoulders within 5%."""
+    from wtrack.prior.proportions import SEGMENTS, clip_ratios
+
+    ratios = dict(zip(SEGMENTS, clip_ratios(SHARED / "data/mocap/cmu_bvh11_subject131/131_01.bvh"), strict=True))
+    assert abs(ratios["shoulder width"] - 1.0) < 0.05, ratios
+    assert all(abs(r - 1.0) < 0.15 for r in ratios.values()), ratios
