@@ -398,3 +398,28 @@ def test_size_samples_past_their_store_keep_the_size(size_frames):
         states = tracker.update(det)
     assert len(states) == 1 and abs(states[0].size / 1.72 - 1) < 0.03
     assert tracker.slots.size_count[tracker.slots.id >= 0][0] > MAX_SIZE_SAMPLES
+
+
+def test_a_limb_locked_in_the_wrong_depth_is_recovered():
+    """A crouching person's thigh knocked into the wrong depth (its hip extended, the knee keypoints then far outside
+    the robust fit term, which no longer pulls them) stays wrong frame after frame; the recovery solve — the locked
+    track solved again in a spare slot from the bent start's hips and knees with σ annealed — finds it again within
+    a few frames and is kept because it explains the keypoints clearly better."""
+    scene = make_scene([PersonSpec(1.70, (0.3, 4.5), (0.3, 4.5), motion="crouch", facing=-1.3)], 40, layout="body25",
+                       seed=3)  # fmt: skip
+    err = {}
+    for on in (True, False):
+        tr = Tracker(scene.camera, TrackerConfig(recover_locked=on), layout=scene.layout)
+        hip = tr.skeleton.dof_names.index("l_hip.rx")
+        out = []
+        for f, det in enumerate(scene.frames):
+            if f == 10:  # the thigh swung back and down, out of the solver's reach
+                s = tr.slots.live()[0]
+                tr.slots.hist1[s, hip] = tr.slots.hist2[s, hip] = 0.3
+            states = tr.update(_with_sizes(scene, det, f))
+            out.append({scene.truth_ids[f][st.detection]: st for st in states if st.detection >= 0})
+        rel, _, _ = _errors(scene, out)
+        err[on] = np.mean(rel[0][16:]) * 1e3
+        assert tr.ids_issued == 1
+        assert (tr.recoveries >= 1) == on
+    assert err[True] < 40.0 and err[False] > 2 * err[True], err

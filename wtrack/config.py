@@ -40,6 +40,11 @@ class TrackerConfig:
     pose_hypotheses: bool = True
     """Solve each new track also from a deeply bent start in a spare slot of the same launch and keep the better
     fit (a crouching or sitting person seen from the front is otherwise fitted with the thighs mirrored in depth)."""
+    recover_locked: bool = True
+    """Where a confirmed track's fit has left confident keypoints far outside the robust fit term for
+    ``LOCK_FRAMES`` frames (a limb stuck in the wrong depth, which the Welsch term then no longer pulls), solve it
+    again from its prediction with σ annealed in a spare slot of the same launch and keep the better fit (fit,
+    priors and smoothness alike)."""
     adapt_segments: bool = True
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table
@@ -208,6 +213,7 @@ class TrackerConfig:
             w_pose=0.0,
             pose_prior="none",
             pose_hypotheses=False,
+            recover_locked=False,
             adapt_segments=False,
             velocity_damping=1.0,
             alpha=0.5,

@@ -42,6 +42,8 @@ class Slots:
         tentative: the track is not confirmed yet (not reported; its id is an internal key), bool.
         hits: frames in which the track was matched, int64.
         overlap: consecutive frames in which the track's fit coincided with an older track's (merging), int64.
+        locked: consecutive frames in which the track's fit left confident keypoints far outside its robust fit
+            term (a limb stuck in the wrong depth: see ``Tracker._recovery``), int64.
         app: the track's appearance descriptor (a slow running mean), [capacity, F]; app_n: frames averaged.
     """
 
@@ -63,6 +65,7 @@ class Slots:
     tentative: np.ndarray
     hits: np.ndarray
     overlap: np.ndarray
+    locked: np.ndarray
     app: np.ndarray
     app_n: np.ndarray
     size_samples: np.ndarray
@@ -91,6 +94,7 @@ class Slots:
             tentative=np.zeros(n, dtype=bool),
             hits=np.zeros(n, dtype=np.int64),
             overlap=np.zeros(n, dtype=np.int64),
+            locked=np.zeros(n, dtype=np.int64),
             app=np.zeros((n, APPEARANCE_SIZE)),
             app_n=np.zeros(n, dtype=np.int64),
             size_samples=np.full((n, MAX_SIZE_SAMPLES), np.nan),

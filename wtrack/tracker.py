@@ -24,7 +24,7 @@ doubles its capacity.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
@@ -88,7 +88,9 @@ class Frame:
         det_of_slot: each solved slot's candidate, -1 elsewhere, [S].
         is_new: slots spawned this frame, [S] bool.
         revived: dormant slots re-identified this frame (restarted like new ones, keeping their id), [S] bool.
-        hypotheses: (new track's slot, spare slot solving it from another start), [n, 2].
+        hypotheses: (track's slot, spare slot solving it from another start), [n, 2]: new tracks' start hypotheses,
+            then the locked tracks' recovery solves.
+        recovering: the locked tracks' slots among them, [r].
         obs, w: the keypoints [px] and confidences each slot is fitted to, [S, K, 2] and [S, K].
         sigma: the fit term's σ of each slot [px], [S].
         confirmed: slots whose tentative track was confirmed this frame under a new id, [S] bool.
@@ -104,6 +106,7 @@ class Frame:
     is_new: np.ndarray | None = None
     revived: np.ndarray | None = None
     hypotheses: np.ndarray | None = None
+    recovering: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     obs: np.ndarray | None = None
     w: np.ndarray | None = None
     sigma: np.ndarray | None = None
@@ -144,6 +147,17 @@ detector."""
 
 HYPOTHESIS_MARGIN = 0.05
 """A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
+
+LOCK_SIGMAS = 2.0
+"""A keypoint whose residual exceeds this many σ is outside the robust fit term's reach (its pull is e⁻⁴ ≈ 2%)."""
+LOCK_CONFIDENCE = 0.5
+"""Only keypoints at least this confident count as locked out (a doubtful one may rightly be ignored)."""
+LOCK_KEYPOINTS = 2
+"""A fit with at least this many locked-out keypoints counts as locked (a lone outlier is the detector's)."""
+LOCK_FRAMES = 2
+"""Consecutive locked frames before a recovery solve is tried (a one-frame limb swap is not followed)."""
+RECOVERY_ANNEAL = 3.0
+"""A recovery solve starts with σ this many times wider, narrowing over the first half of the iterations."""
 
 UPRIGHT_FRACTION = 0.95
 """A fit whose top joint stands this fraction of its rest height above its lowest joint counts as upright."""
@@ -258,6 +272,14 @@ class Tracker:
         )
         self._contact = contact_keypoints(self.skeleton, layout)
         self._hyp_poses = hypothesis_poses(self.skeleton)
+        # A locked track is solved again with the bent start's hips and knees: a thigh mirrored in depth is out of the
+        # solver's reach from where it is (it would have to swing through the image plane); the trunk's bend added to
+        # them changed nothing on wtrack eval.
+        self._recovery_start = None
+        if self._hyp_poses:
+            bent = self._hyp_poses[0][0]
+            trunk = np.array([n.startswith("spine") for n in self.skeleton.dof_names])
+            self._recovery_start = (bent, np.flatnonzero((bent != 0) & ~trunk))
         self._scale_dofs = self.skeleton.dof_kind == DofKind.SCALE
         rest = self.skeleton.rest_joint_positions(1.0)[:, 1]
         self._upright_extent = (int(np.argmax(rest)), float(rest.max() - rest.min()))  # top joint, its rest height
@@ -265,6 +287,8 @@ class Tracker:
         self._shared = shared_data is not None
         self._ids_issued = 0
         self._keys_issued = 0
+        self.recoveries = 0
+        """How many times a locked track's fit was replaced by its recovery solve (see ``_recovery``)."""
         self._scores: deque[float] = deque(maxlen=300)  # scores of candidates matched to confirmed tracks
         self._score_scale = 1.0
         self._frame_best: deque[float] = deque(maxlen=30)  # each frame's best candidate score
@@ -394,8 +418,11 @@ class Tracker:
             reacquired = more[:, 0]
         new = np.array(self._spawn(cand, unmatched), dtype=np.int64).reshape(-1, 2)
         hyp = self._hypotheses(new)
+        rec = self._recovery(matches, frame.pred, len(hyp))
+        hyp = np.concatenate([hyp, rec]) if len(rec) else hyp
         new = np.concatenate([new, hyp[:, [1, 2]]]) if len(hyp) else new
         frame.hypotheses = hyp[:, :2]
+        frame.recovering = rec[:, 0]
         S = self.capacity
         if len(frame.pred) < S:  # the spawn grew the slots: the new ones are free or new (started below)
             frame.pred = np.concatenate([frame.pred, np.zeros((S - len(frame.pred), frame.pred.shape[1]))])
@@ -423,6 +450,8 @@ class Tracker:
         anneal = fresh.copy()
         anneal[reacquired] = True
         sigma_start = np.where(anneal, sigma * cfg.sigma_anneal_new, sigma)
+        if len(rec):
+            sigma_start[rec[:, 1]] = sigma[rec[:, 1]] * RECOVERY_ANNEAL
         smooth = np.where(self.slots.hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(fresh[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
         inp, put = self.data.inputs, self.transfer.put
@@ -441,6 +470,7 @@ class Tracker:
         d = self.data
         dof, joints, kp, energy, quats = (a.astype(np.float64) for a in self.transfer.get(
             d.dof, d.kin.joint_pos, d.kp_px, d.energy, d.kin.joint_rot))  # fmt: skip
+        switched = []
         if frame.hypotheses is not None and len(frame.hypotheses):
             # A new track keeps whichever start explained its keypoints best; the hypothesis slots are free again.
             wsum = frame.w.sum(1)
@@ -449,6 +479,7 @@ class Tracker:
                 # ambiguous, and the standing start is the likelier (measured on wtrack eval).
                 if energy[h] > energy[s_] + HYPOTHESIS_MARGIN * wsum[s_]:
                     dof[s_], joints[s_], kp[s_], energy[s_], quats[s_] = dof[h], joints[h], kp[h], energy[h], quats[h]
+                    switched.append(s_)
                     if not np.array_equal(sl.base[s_], sl.base[h]):  # the turned start: its pose is about its base
                         sl.base[s_] = sl.base[h]
                         self._geometry_dirty = True
@@ -456,6 +487,12 @@ class Tracker:
             solve = solve.copy()
             solve[h] = False
             frame.solve, frame.det_of_slot[h], frame.is_new[h] = solve, -1, False
+            sl.hist_n[h] = 0
+        # Keypoints the fit leaves beyond the robust term's reach, frame after frame: the track is locked (tried again
+        # from an annealed σ next frame, see _recovery).
+        far = np.linalg.norm(kp - frame.obs, axis=2) > LOCK_SIGMAS * frame.sigma[:, None]
+        n_far = (far & (frame.w >= LOCK_CONFIDENCE)).sum(1)
+        sl.locked = np.where(solve, np.where(n_far >= LOCK_KEYPOINTS, sl.locked + 1, 0), sl.locked)
         # A tentative track missed once is dropped (most false detections do not repeat frame after frame).
         drop = (sl.id >= 0) & sl.tentative & ~solve
         sl.id[drop], sl.tentative[drop] = -1, False
@@ -467,6 +504,13 @@ class Tracker:
                                            sl.hist1[newly_lost, 0:3] - sl.hist2[newly_lost, 0:3], 0.0)  # fmt: skip
         sl.hist2 = np.where(solve[:, None] | lost[:, None], sl.hist1, sl.hist2)
         sl.hist1 = np.where(solve[:, None], dof, np.where(lost[:, None], frame.pred, sl.hist1))
+        if len(frame.recovering):
+            # A track recovered from a locked fit moved by the jump out of its wrong minimum, not by its motion: it
+            # predicts no velocity from it.
+            back = np.intersect1d(frame.recovering, np.array(switched, dtype=np.int64))
+            sl.hist2[back] = sl.hist1[back]
+            sl.locked[back] = 0
+            self.recoveries += len(back)
         sl.hist_n = np.where(solve, sl.hist_n + 1, sl.hist_n)
         sl.time_since_update = np.where(solve, 0, np.where(lost, sl.time_since_update + 1, sl.time_since_update))
         sl.age = np.where(sl.id >= 0, sl.age + 1, sl.age)
@@ -886,6 +930,41 @@ class Tracker:
         self._geometry_dirty = True
         return np.array(rows, dtype=np.int64).reshape(-1, 3)
 
+    def _recovery(self, matches: np.ndarray, pred: np.ndarray, taken: int) -> np.ndarray:
+        """Spare slots that solve each locked track (matched this frame) again from its prediction with σ annealed as
+        for a new track: rows (track slot, spare slot, candidate), [n, 3]. ``taken``: spare slots the new tracks'
+        hypotheses already hold (the first ones of ``free()``).
+
+        The Welsch fit term stops pulling a keypoint a few σ away, so a limb fitted in the wrong depth (a sitting
+        person's thigh turned down and back while the knee is seen in front) stays there however clearly the
+        keypoints say otherwise; a wide σ reaches them again. ``finish`` keeps the recovered fit only where it is
+        clearly better (HYPOTHESIS_MARGIN) with the priors and the smoothness to the same prediction counted.
+        """
+        cfg, sl = self.config, self.slots
+        if not cfg.recover_locked or not len(matches):
+            return np.zeros((0, 3), dtype=np.int64)
+        rows = matches[(sl.locked[matches[:, 0]] >= LOCK_FRAMES) & ~sl.tentative[matches[:, 0]]]
+        if not len(rows):
+            return np.zeros((0, 3), dtype=np.int64)
+        used = set(matches[:, 0].tolist())
+        free = np.array([f for f in sl.free() if f not in used], dtype=np.int64)[taken:]
+        if len(free) < len(rows) and not self._shared:
+            self._grow(self.capacity + len(rows) - len(free))
+            free = np.array([f for f in sl.free() if f not in used], dtype=np.int64)[taken:]
+        rows = rows[: len(free)]
+        out = np.zeros((len(rows), 3), dtype=np.int64)
+        for i, (s, c) in enumerate(rows):
+            h = int(free[i])
+            for name in ("size", "base", "bone", "kpoff", "kp_floor", "hist_n"):
+                getattr(sl, name)[h] = getattr(sl, name)[s]
+            sl.hist1[h] = pred[s]  # the start, and (as a new track's) the prediction its smoothness is measured to
+            if self._recovery_start is not None:
+                pose, dofs = self._recovery_start
+                sl.hist1[h, dofs] = pose[dofs]
+            out[i] = (s, h, c)
+        self._geometry_dirty = True
+        return out
+
     def _spawn(self, cand: Candidates, unmatched: list[int]) -> list[tuple[int, int]]:
         """Create tracks for unmatched candidates with score ≥ α and a visible torso. Returns (slot, candidate)."""
         cfg = self.config
@@ -950,7 +1029,7 @@ class Tracker:
                 self._ids_issued += 1
             sl.tentative[s] = tentative
             sl.age[s] = sl.time_since_update[s] = sl.hist_n[s] = sl.size_from[s] = 0
-            sl.hits[s] = sl.overlap[s] = sl.app_n[s] = 0
+            sl.hits[s] = sl.overlap[s] = sl.app_n[s] = sl.locked[s] = 0
             if int(sl.id[s]) in known:  # a stature the user gave for this id: kept (see _keep_known_heights)
                 size[i], fixed[i] = known[int(sl.id[s])], True
             sl.fixed_size[s] = fixed[i]
