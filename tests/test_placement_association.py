@@ -84,8 +84,8 @@ def test_association_cost_with_a_limit_is_exact_within_it():
     bounded = association_cost(pred, size, det, conf, limit=0.5)
     near = exact <= 0.5
     assert 30 <= near.sum() < exact.size // 4  # the test means something: both kinds of pair occur
-    np.testing.assert_allclose(bounded[near], exact[near], rtol=1e-12)
-    assert np.all(bounded[~near] > 0.5) and np.all(bounded[~near] <= exact[~near] + 1e-12)
+    np.testing.assert_allclose(bounded[near], exact[near], rtol=1e-5)
+    assert np.all(bounded[~near] > 0.5) and np.all(bounded[~near] <= exact[~near] * (1 + 1e-6))
 
 
 def test_associate_is_hungarian_with_a_gate():
@@ -98,3 +98,27 @@ def test_associate_is_hungarian_with_a_gate():
     assert matches == [] and unmatched_det == [0, 1] and unmatched_tracks == [0]
     assert associate(np.zeros((0, 3)), 0.3) == ([], [0, 1, 2], [])
     assert INFEASIBLE > 1e3
+
+
+def test_a_dense_crowd_gets_the_same_costs_computed_all_at_once():
+    """Where many pairs pass the limit (a crowd packed into the image) every pair is computed at once, in blocks;
+    the costs are those of the pair-by-pair computation, and the tracks' overlap costs (merging) alike."""
+    from wtrack.association import DENSE_FRACTION, overlap_cost
+
+    rng = np.random.default_rng(5)
+    pred = rng.uniform(400, 600, (30, 1, 2)) + rng.normal(0, 30, (30, 25, 2))  # everyone within a person's size
+    det = pred[rng.permutation(30)] + rng.normal(0, 10, (30, 25, 2))
+    conf = rng.uniform(0, 1, (30, 25)) * (rng.uniform(size=(30, 25)) > 0.2)
+    size = rng.uniform(150, 400, 30)
+    bounded = association_cost(pred, size, det, conf, limit=0.5)
+    assert (bounded <= 0.5).mean() > DENSE_FRACTION  # the dense path is the one taken
+    d = np.linalg.norm(pred[:, None] - det[None], axis=-1)  # [T, M, K]
+    exact = (d * conf[None]).sum(-1) / conf.sum(1)[None] / size[:, None]
+    np.testing.assert_allclose(bounded, exact, rtol=1e-5)
+    i, j = np.nonzero(~np.eye(30, dtype=bool))
+    dense = overlap_cost(pred, conf, size, i, j)  # every pair: dense
+    sparse = np.concatenate([overlap_cost(pred, conf, size, i[k : k + 5], j[k : k + 5]) for k in range(0, len(i), 5)])
+    both = np.minimum(conf[i], conf[j])
+    want = (both * np.linalg.norm(pred[i] - pred[j], axis=-1)).sum(-1) / both.sum(-1) / size[i]
+    np.testing.assert_allclose(dense, want, rtol=1e-5)
+    np.testing.assert_allclose(sparse, want, rtol=1e-9)

@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from .appearance import PART_BINS, PARTS
 from .appearance import distance as appearance_distance
-from .association import associate, association_cost
+from .association import associate, association_cost, overlap_cost
 from .calibration import SelfCalibration
 from .camera import Camera
 from .config import TrackerConfig
@@ -884,10 +884,7 @@ class Tracker:
         keep = i != j
         i, j = i[keep], j[keep]
         if len(i):
-            both = np.minimum(w[s[i]], w[s[j]])  # [pairs, K]
-            a, b = kp[s[i]], kp[s[j]]
-            d = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1])
-            cost[i, j] = (both * d).sum(-1) / np.maximum(both.sum(-1), 1e-9) / size_px[i]
+            cost[i, j] = overlap_cost(kp[s], w[s], size_px, i, j)
         close = (cost < cfg.merge_cost).any(1)
         sl.overlap[s] = np.where(close, sl.overlap[s] + 1, 0)
         for i in np.nonzero(close & (sl.overlap[s] >= cfg.merge_frames))[0]:
