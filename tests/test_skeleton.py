@@ -119,6 +119,26 @@ def test_bad_skeleton_files_name_file_joint_and_problem(tmp_path, human_doc, cas
     assert problem in msg
 
 
+INIT_CASES = {
+    "one_depth_end": (lambda d: d["init"].update(depth_segment=[["pelvis", "l_hip"]]), "init.depth_segment"),
+    "half_a_pair": (lambda d: d["init"]["left_right"].__setitem__(1, ["l_hip"]), "init.left_right"),
+    "names_not_groups": (lambda d: d["init"].update(upright="l_hip"), "init.upright"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(INIT_CASES))
+def test_malformed_init_groups_are_refused_naming_the_file(tmp_path, human_doc, case):
+    """The init groups' shapes are checked on loading (found by the skeleton fuzz: a depth segment with one end
+    and a left/right pair of one name ended in a message naming neither the file nor the entry)."""
+    mutate, where = INIT_CASES[case]
+    doc = copy.deepcopy(human_doc)
+    mutate(doc)
+    path = _write(tmp_path, doc, f"{case}.json")
+    with pytest.raises(ValueError) as exc:
+        load_skeleton(path)
+    assert str(path) in str(exc.value) and where in str(exc.value)
+
+
 def test_unreadable_and_malformed_json(tmp_path):
     """Missing files and broken JSON give a ValueError with the path, not a traceback from json."""
     with pytest.raises(ValueError, match="cannot read"):

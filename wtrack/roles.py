@@ -52,7 +52,7 @@ class LayoutRoles:
         lower = idx(seg[1]) if len(seg) == 2 else np.zeros(0, np.int64)
         if len(upper) == 0 or len(lower) == 0:
             raise ValueError(
-                f"skeleton '{skel.name}': layout '{layout}' observes neither end of init.depth_segment; "
+                f"{skel.path or skel.name}: layout '{layout}' observes neither end of init.depth_segment; "
                 "the root depth (Eq. 2) cannot be initialised"
             )
         depth_length = float(np.linalg.norm(rest[upper].mean(0) - rest[lower].mean(0)))

@@ -283,6 +283,10 @@ class Skeleton:
 
 
 # ---- loading and validation --------------------------------------------------------------------------------------
+INIT_NESTED = {"depth_segment": 0, "left_right": 2, "upright": 0}
+"""The ``init`` entries that are lists of groups (the group size where fixed, 0 for any); the others list names."""
+
+
 def _fail(path: str, where: str, problem: str) -> ValueError:
     return ValueError(f"{path}: {where}: {problem}")
 
@@ -531,7 +535,20 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
                 raise _fail(path, f"layout '{lname}'", f"keypoint '{kp}' is not a joint or site of this skeleton")
 
     init = doc.get("init", {})
+    if not isinstance(init, dict):
+        raise _fail(path, "init", "must be an object of keypoint groups")
     for key, groups in init.items():
+        if not isinstance(groups, list):
+            raise _fail(path, f"init.{key}", f"must be a list, got {groups!r:.40}")
+        nested = INIT_NESTED.get(key)
+        if nested is not None:  # a list of groups: [upper, lower], [[left, right], ...], [[...], ...]
+            bad = [g for g in groups if not isinstance(g, list) or not g or (nested and len(g) != nested)]
+            if bad or (key == "depth_segment" and len(groups) != 2):
+                want = {
+                    "depth_segment": "two lists of names [upper end, lower end]",
+                    "left_right": "a list of [left, right] name pairs",
+                }.get(key, "a list of lists of names")
+                raise _fail(path, f"init.{key}", f"must be {want}, got {groups!r:.60}")
         flat = [g for grp in groups for g in (grp if isinstance(grp, list) else [grp])]
         for s in flat:
             if s not in site_names:
