@@ -423,3 +423,22 @@ def test_a_limb_locked_in_the_wrong_depth_is_recovered():
         assert tr.ids_issued == 1
         assert (tr.recoveries >= 1) == on
     assert err[True] < 40.0 and err[False] > 2 * err[True], err
+
+
+def test_people_seen_from_behind_are_sized_without_a_face():
+    """Detectors give a face seen from behind no confidence: a person walking away shows ankles, hips, shoulders
+    and ears but no eyes or nose. The ground-plane size then comes from the highest upright group seen (the ears),
+    so two people of 1.55 and 1.92 m are sized within 4%, not left at the 1.70 m default."""
+    persons = [PersonSpec(1.55, (-1.0, 4.0), (-1.0, 8.0), motion="walk"),
+               PersonSpec(1.92, (1.2, 4.5), (1.2, 8.5), motion="walk", phase=1.0)]  # fmt: skip
+    scene = make_scene(persons, 40, layout="coco17", noise_px=1.0, seed=7)
+    face = [scene.skeleton.layouts["coco17"].index(n) for n in ("nose", "l_eye", "r_eye")]
+    tr = Tracker(scene.camera, TrackerConfig(), layout="coco17")
+    sizes = {}
+    for f, det in enumerate(scene.frames):
+        conf = det.confidence.copy()
+        conf[:, face] = 0.0
+        for s in tr.update(Detections(det.keypoints, conf, det.layout, index=f)):
+            if s.detection >= 0:
+                sizes[scene.truth_ids[f][s.detection]] = s.size
+    assert sizes[0] == pytest.approx(1.55, rel=0.04) and sizes[1] == pytest.approx(1.92, rel=0.04), sizes

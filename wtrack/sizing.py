@@ -21,6 +21,8 @@ def size_from_ground(
 
     The ground keypoints are back-projected onto the horizontal plane at their rest height, the top keypoints'
     ray is met with the vertical line through that foot point, and the top's height is divided by its rest height.
+    The top is the skeleton's ``top`` group, or where none of it is visible the highest visible ``upright`` group
+    (a person seen from behind shows no face: ears or shoulders then).
     Two fixed-point passes correct for the ground keypoints' own height above the floor (ankles are 0.039 H up).
     """
     N = px.shape[0]
@@ -28,10 +30,22 @@ def size_from_ground(
     if not camera.has_extrinsics or len(roles.ground) == 0 or len(roles.top) == 0 or N == 0:
         return out
     g2d, gok = group_mean(px, weight, roles.ground)
-    t2d, tok = group_mean(px, weight, roles.top)
-    wg, wt = weight[:, roles.ground], weight[:, roles.top]
+    wg = weight[:, roles.ground]
     g_frac = (wg * roles.rest_height[roles.ground]).sum(1) / np.maximum(wg.sum(1), 1e-12)
-    t_frac = (wt * roles.rest_height[roles.top]).sum(1) / np.maximum(wt.sum(1), 1e-12)
+    t2d, tok, t_frac = np.zeros((N, 2)), np.zeros(N, dtype=bool), np.zeros(N)
+    # The top group (the face) first; where none of it is seen (a person walking away: detectors give the face
+    # no confidence from behind), the highest upright group that is (the ears, then the shoulders).
+    tall = 0.7 * roles.rest_height.max()  # a fallback top stands high on the body (not the hips)
+    fallback = [g for g in reversed(roles.upright[1:]) if roles.rest_height[g].mean() >= tall]
+    for group in [roles.top, *fallback]:
+        m2d, mok = group_mean(px, weight, group)
+        fill = mok & ~tok
+        if not fill.any():
+            continue
+        wt = weight[fill][:, group]
+        t2d[fill] = m2d[fill]
+        t_frac[fill] = (wt * roles.rest_height[group]).sum(1) / np.maximum(wt.sum(1), 1e-12)
+        tok |= fill
     C = camera.center_world
     dg = camera.rays(g2d) @ camera.R  # world directions (rows): Rᵀ·ray
     dt = camera.rays(t2d) @ camera.R
