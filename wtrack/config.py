@@ -51,8 +51,12 @@ class TrackerConfig:
     means by 5–15% per segment, and a monocular fit otherwise absorbs the mismatch by tilting limbs in depth."""
     scale_prior_sd: float = 0.6
     """Standard deviation of the prior pulling segment scales to the table (fraction of the table length)."""
-    smooth_scale_step: float = 0.003
-    """Per-frame change of a segment scale that costs as much smoothness as one radian (scales settle slowly)."""
+    smooth_scale_step: float = 0.01
+    """Per-frame change of a segment scale that costs as much smoothness as one radian (scales settle slowly). At
+    0.003 a track's scales were fixed by its first few fits (a walker entering through the image's edge kept a
+    shank 14% short) and barely moved after; on wtrack eval 0.003 / 0.01 / 0.03 give MPJPE 65 / 64 / 64 (low noise),
+    73 / 72 / 75 mm (realistic; root error 111 / 111 / 135) and 90 / 89 / – (heavy), heights 40 / 35 / 31 mm
+    (low) and 48 / 46 / – (heavy)."""
     velocity_damping: float = 0.8
     """Fraction of the last frame's velocity carried into the prediction θ̂ (1 = the paper's constant velocity).
     Chosen on wtrack eval's nine scenes: 0.8 gives 98.6 mm MPJPE against 101.7 at 1.0 (0.65: 97.9) with the same
