@@ -454,10 +454,13 @@ class Tracker:
             sigma_start[rec[:, 1]] = sigma[rec[:, 1]] * RECOVERY_ANNEAL
         smooth = np.where(self.slots.hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(fresh[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
+        toward = start.copy()  # what the smoothness pulls toward: the prediction, a new track's start
+        if len(rec):  # a recovery solve starts elsewhere but is measured against its track's own prediction
+            toward[rec[:, 1]] = frame.pred[rec[:, 0]]
         inp, put = self.data.inputs, self.transfer.put
         for arr, host in ((inp.obs_px, frame.obs), (inp.obs_w, frame.w), (inp.sigma, sigma),
                           (inp.sigma_start, sigma_start), (inp.smooth_w, smooth), (self.data.dof, start),
-                          (inp.dof_pred, start)):  # fmt: skip
+                          (inp.dof_pred, toward)):  # fmt: skip
             put(arr, host.astype(np.float32))
         self._upload_geometry()
         put(inp.active, frame.solve.astype(np.int32))
@@ -954,7 +957,7 @@ class Tracker:
             h = int(free[i])
             for name in ("size", "base", "bone", "kpoff", "kp_floor", "hist_n"):
                 getattr(sl, name)[h] = getattr(sl, name)[s]
-            sl.hist1[h] = pred[s]  # the start, and (as a new track's) the prediction its smoothness is measured to
+            sl.hist1[h] = pred[s]  # the start (plan measures its smoothness against pred[s] itself)
             if self._recovery_start is not None:
                 pose, dofs = self._recovery_start
                 sl.hist1[h, dofs] = pose[dofs]
