@@ -73,10 +73,12 @@ class ObservationLog:
 class OfflineSettings:
     """Settings of :func:`refine`."""
 
-    weight: float = 40.0
+    weight: float = 150.0
     """λ: weight of the acceleration term (per DOF times the smoothness weights s_d) [1/rad²·frame⁴]. Chosen on
     six wtrack eval scenes at realistic noise: 2 / 10 / 40 / 100 give MPJPE 74.6 / 74.1 / 72.7 / 73.2 mm and
-    acceleration error 25 / 15 / 9.7 / 8.2 mm/frame² (40 and 100 with 8 sweeps)."""
+    acceleration error 25 / 15 / 9.7 / 8.2 mm/frame² (40 and 100 with 8 sweeps); re-measured on the 15 scenes
+    (seventh session): 40 / 150 / 400 / 1000 give MPJPE 68.2 / 68.3 / 68.2 / 68.4 mm and acceleration error
+    9.2 / 7.7 / 7.5 / 7.5 mm/frame² (what is left is not the joints' jitter: depth flips and the scales)."""
     weight_translation: float = 2.0
     """λ of the root's translation (times its smoothness weight, 1/(0.1 m)²): lower than the joints' because the
     fit pins the root only weakly (a shift moves every keypoint alike, against σ-wide robust fit terms), so a large
