@@ -442,3 +442,19 @@ def test_people_seen_from_behind_are_sized_without_a_face():
             if s.detection >= 0:
                 sizes[scene.truth_ids[f][s.detection]] = s.size
     assert sizes[0] == pytest.approx(1.55, rel=0.04) and sizes[1] == pytest.approx(1.92, rel=0.04), sizes
+
+
+def test_a_person_who_sits_down_at_once_is_sized_from_the_upright_frames():
+    """Someone standing when first seen who sits down a few frames later: the ground-plane size is taken only from
+    fits that stand upright, the first frames' too, so the sitting frames do not shrink them (they did when the
+    first 15 frames were taken whatever the pose: 1.05 m for 1.62 on wtrack eval's squat scene)."""
+    spec = dict(start=(0.3, 4.5), end=(0.3, 4.5), facing=-1.3)
+    standing = make_scene([PersonSpec(1.75, motion="stand", **spec)], 6, layout="body25", noise_px=1.0, seed=8)
+    sitting = make_scene([PersonSpec(1.75, motion="sit", **spec)], 40, layout="body25", noise_px=1.0, seed=9)
+    sizes = {}
+    for on in (True, False):
+        tr = Tracker(standing.camera, TrackerConfig(size_upright=on), layout="body25")
+        for f, det in enumerate(standing.frames + sitting.frames):
+            states = tr.update(Detections(det.keypoints, det.confidence, det.layout, index=f))
+        sizes[on] = states[0].size
+    assert sizes[True] == pytest.approx(1.75, rel=0.04) and sizes[False] < 0.9 * 1.75, sizes

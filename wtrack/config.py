@@ -134,10 +134,12 @@ class TrackerConfig:
     """Known statures [m] of particular track ids, ``"ID:M,ID:M"`` (ids from an earlier run of the same input): such
     a track's skeleton is sized so that its exported height (segment scales included) is the given one."""
     size_frames: int = 15
-    """Frames over which a ground-plane height estimate is refined (median) after a track appears."""
+    """Without ``size_upright``: frames over which a ground-plane height estimate is refined (median) after a track
+    appears. With it: the samples over which the median is taken every frame (later, every fifth sample)."""
     size_upright: bool = True
-    """After ``size_frames``, keep refining the size (median) from the frames in which the track's fit stands upright:
-    a person first seen crouching, partly hidden or far away is sized again as the track goes on."""
+    """Refine the size (median) from the frames in which the track's fit stands upright, from its first frames on
+    and as the track goes on: a person first seen crouching, sitting down, partly hidden or far away is sized from
+    the frames that show their stature (the spawn's estimate is the first sample)."""
     depth_fraction: float | None = None
     """Eq. 2's H_trs3D as a fraction of size; None takes the skeleton's own torso length (paper: 0.3)."""
     lost_velocity_decay: float = 0.7

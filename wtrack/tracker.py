@@ -1113,8 +1113,9 @@ class Tracker:
                 self._set_size(int(s), float(sl.size[s]) * want / got)
 
     def _refine_sizes(self, cand: Candidates, matches: np.ndarray, joints: np.ndarray) -> None:
-        """Median of the ground-plane size over a track's first ``size_frames`` frames (paper §4.1, made robust),
-        and after them over the frames in which its fit stands upright (``size_upright``)."""
+        """Median of the ground-plane size over the frames in which the track's fit stands upright (``size_upright``),
+        else over its first ``size_frames`` frames (paper §4.1, made robust); the spawn's estimate is the first
+        sample either way."""
         cfg, sl = self.config, self.slots
         if not (cfg.adapt_size and self.camera.has_extrinsics and len(matches)):
             return
@@ -1125,9 +1126,15 @@ class Tracker:
         # every frame of the track (heights 43 → 65 mm at low noise: crouches, kicks and jumps as samples); zeroing
         # the segment scales when the size moved by > 5% from the one they were fitted under (realistic noise
         # MPJPE 81 → 85 mm: the scales carry the person's proportions, not only the size's error).
-        keep = sl.age[m] - sl.size_from[m] < cfg.size_frames
+        # With size_upright, every sample after the spawn's comes from an upright fit, the first frames' too: a person
+        # sitting down within them was sized from the sitting frames (wtrack eval's squat scene, heavy noise: 1.05 m
+        # for 1.62). Measured on wtrack eval: MPJPE 64 / 71 / 89 → 62 / 72 / 86 mm at low / realistic / heavy
+        # noise, heights 35 / 32 / 46 → 39 / 31 / 36 mm, root 132 / 111 / 156 → 119 / 110 / 143 mm. Withdrawing the
+        # spawn's own sample when the first fit is not upright changed nothing.
         if cfg.size_upright:
-            keep |= self._upright(joints[m], sl.size[m])
+            keep = self._upright(joints[m], sl.size[m])
+        else:
+            keep = sl.age[m] - sl.size_from[m] < cfg.size_frames
         keep &= ~sl.fixed_size[m]
         slots, m_idx = matches[keep, 0], matches[keep, 1]
         if len(slots) == 0:
