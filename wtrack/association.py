@@ -10,7 +10,7 @@ INFEASIBLE = 1.0e6
 
 DENSE_FRACTION = 0.1
 """Where more than this fraction of the pairs may pass the limit (a dense crowd), every pair is computed at once,
-in blocks: cheaper than gathering the pairs one by one (128 × 128 with 70% near: 1 against 10 ms)."""
+in blocks: cheaper than gathering the pairs one by one (128 × 128 with 70% near: 3 against 10 ms a call)."""
 DENSE_BLOCK = 1 << 22
 """Elements (pairs × keypoints) per block of the dense computation (16 MB of float32 per temporary)."""
 
@@ -84,7 +84,8 @@ def overlap_cost(kp: np.ndarray, w: np.ndarray, size_px: np.ndarray, i: np.ndarr
         [p], dimensionless.
     """
     n = len(kp)
-    if len(i) > DENSE_FRACTION * n * n:  # a dense crowd: every pair at once (see association_cost)
+    # A dense crowd: every pair at once (see association_cost), while its [n, n, K] temporaries stay small.
+    if len(i) > DENSE_FRACTION * n * n and n * n * kp.shape[1] <= 4 * DENSE_BLOCK:
         ws = w.astype(np.float32)
         both = np.minimum(ws[:, None], ws[None])  # [n, n, K]
         d = pair_distances(kp, kp)
