@@ -493,9 +493,10 @@ class Tracker:
             sl.hist_n[h] = 0
         # Keypoints the fit leaves beyond the robust term's reach, frame after frame: the track is locked (tried again
         # from an annealed σ next frame, see _recovery).
-        far = np.linalg.norm(kp - frame.obs, axis=2) > LOCK_SIGMAS * frame.sigma[:, None]
-        n_far = (far & (frame.w >= LOCK_CONFIDENCE)).sum(1)
-        sl.locked = np.where(solve, np.where(n_far >= LOCK_KEYPOINTS, sl.locked + 1, 0), sl.locked)
+        if cfg.recover_locked:
+            far = np.linalg.norm(kp - frame.obs, axis=2) > LOCK_SIGMAS * frame.sigma[:, None]
+            n_far = (far & (frame.w >= LOCK_CONFIDENCE)).sum(1)
+            sl.locked = np.where(solve, np.where(n_far >= LOCK_KEYPOINTS, sl.locked + 1, 0), sl.locked)
         # A tentative track missed once is dropped (most false detections do not repeat frame after frame).
         drop = (sl.id >= 0) & sl.tentative & ~solve
         sl.id[drop], sl.tentative[drop] = -1, False
@@ -921,8 +922,7 @@ class Tracker:
         turn = Rotation.from_quat(np.append(self.camera.up_cam, 0.0))  # 180° about up (camera frame)
         for (s, c), h in zip(((s, c) for s, c in new for _ in self._hyp_poses), free, strict=False):
             pose, turned = self._hyp_poses[len(rows) % len(self._hyp_poses)]
-            for name in ("size", "base", "bone", "kpoff", "kp_floor"):
-                getattr(sl, name)[h] = getattr(sl, name)[s]
+            self._copy_geometry(h, s)
             if turned:
                 sl.base[h] = (turn * Rotation.from_quat(sl.base[s])).as_quat()
             sl.hist1[h] = np.where(np.arange(len(pose)) < 3, sl.hist1[s], pose)
@@ -946,24 +946,28 @@ class Tracker:
         rows = matches[(sl.locked[matches[:, 0]] >= LOCK_FRAMES) & ~sl.tentative[matches[:, 0]]]
         if not len(rows):
             return np.zeros((0, 3), dtype=np.int64)
-        used = set(matches[:, 0].tolist())
-        free = np.array([f for f in sl.free() if f not in used], dtype=np.int64)[taken:]
+        # The new tracks' hypotheses hold the first ``taken`` free slots; matched slots are never free.
+        free = sl.free()[taken:]
         if len(free) < len(rows) and not self._shared:
             self._grow(self.capacity + len(rows) - len(free))
-            free = np.array([f for f in sl.free() if f not in used], dtype=np.int64)[taken:]
+            free = sl.free()[taken:]
         rows = rows[: len(free)]
-        out = np.zeros((len(rows), 3), dtype=np.int64)
-        for i, (s, c) in enumerate(rows):
-            h = int(free[i])
-            for name in ("size", "base", "bone", "kpoff", "kp_floor", "hist_n"):
-                getattr(sl, name)[h] = getattr(sl, name)[s]
-            sl.hist1[h] = pred[s]  # the start (plan measures its smoothness against pred[s] itself)
-            if self._recovery_start is not None:
-                pose, dofs = self._recovery_start
-                sl.hist1[h, dofs] = pose[dofs]
-            out[i] = (s, h, c)
+        s, h = rows[:, 0], free[: len(rows)]
+        self._copy_geometry(h, s)
+        sl.hist_n[h] = sl.hist_n[s]
+        sl.hist1[h] = pred[s]  # the start (plan measures its smoothness against pred[s] itself)
+        if self._recovery_start is not None:
+            pose, dofs = self._recovery_start
+            sl.hist1[np.ix_(h, dofs)] = pose[dofs]
+        return np.stack([s, h, rows[:, 1]], axis=1).astype(np.int64)
+
+    def _copy_geometry(self, dst, src) -> None:
+        """Give spare slots ``dst`` the person geometry (size, rest pose, bone and keypoint offsets, foot heights) of
+        slots ``src`` (ints or index arrays), to solve the same person from another start."""
+        sl = self.slots
+        for name in ("size", "base", "bone", "kpoff", "kp_floor"):
+            getattr(sl, name)[dst] = getattr(sl, name)[src]
         self._geometry_dirty = True
-        return out
 
     def _spawn(self, cand: Candidates, unmatched: list[int]) -> list[tuple[int, int]]:
         """Create tracks for unmatched candidates with score ≥ α and a visible torso. Returns (slot, candidate)."""

@@ -3,24 +3,24 @@ width (and a check of the others).
 
     python -m wtrack.prior.proportions --shared ../shared
 
-For every clip of ``data/mocap/cmu_train.tar.xz`` (CMU: free for all uses; never the Bandai Namco clips) the median
-distance between two joints over the clip, divided by the performer's stature (:func:`wtrack.eval.mocap.load_clip`:
-limb and torso lengths over the table fractions), is compared with the same distance in the skeleton's rest pose at
-size 1. Prints each segment's median ratio and its 10th and 90th percentiles over the clips (1.0 = the table).
+For every training clip of ``data/mocap/cmu_train.tar.xz`` (CMU: free for all uses; neither the prior's held-out
+clips nor the Bandai Namco clips) the median distance between two joints over the clip, divided by the performer's
+stature (:func:`wtrack.eval.mocap.load_clip`: limb and torso lengths over the table fractions), is compared with
+the same distance in the skeleton's rest pose at size 1. Prints each segment's median ratio and its 10th and 90th
+percentiles over the clips (1.0 = the table).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import tarfile
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..eval.mocap import load_clip
 from ..skeleton import load_skeleton
+from .train import HELD_OUT, training_clips
 
 SEGMENTS = {
     "shoulder width": ("l_shoulder", "r_shoulder"),
@@ -57,10 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {archive} not found (give --shared)", file=sys.stderr)
         return 2
     rows, skipped = [], 0
-    with tempfile.TemporaryDirectory() as tmp:
-        with tarfile.open(archive) as tar:
-            tar.extractall(tmp, filter="data")
-        for path in sorted(Path(tmp).rglob("*.bvh")):
+    with training_clips(archive) as files:
+        for path in files:
+            if path.stem in HELD_OUT:  # kept out here as from the prior: the evaluation's hard scenes use them
+                continue
             try:
                 rows.append(clip_ratios(path))
             except ValueError as e:  # a rig whose units cannot be told: left out, as the prior's trainer does

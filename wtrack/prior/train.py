@@ -16,6 +16,7 @@ prefer one side), and frames the fit misses by more than ``MAX_FIT_M`` are dropp
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing
 import os
@@ -23,6 +24,7 @@ import sys
 import tarfile
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -210,14 +212,20 @@ def _clip_job(path: Path):
         return None, {"skipped": str(e).split(": ", 1)[-1][:100]}
 
 
+@contextlib.contextmanager
+def training_clips(archive: Path) -> Iterator[list[Path]]:
+    """The BVH clips of ``cmu_train.tar.xz``, sorted, unpacked into a temporary folder for the ``with`` block."""
+    with tempfile.TemporaryDirectory() as tmp:
+        with tarfile.open(archive) as tar:
+            tar.extractall(tmp, filter="data")
+        yield sorted(Path(tmp).glob("cmu_train/*.bvh"))
+
+
 def _retarget_all(archive: Path, jobs: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """Prior-DOF angles of the training and the held-out clips, and a per-clip report (each worker loads the
     human skeleton itself)."""
     train, held, report = [], [], {}
-    with tempfile.TemporaryDirectory() as tmp:
-        with tarfile.open(archive) as tar:
-            tar.extractall(tmp, filter="data")
-        files = sorted(Path(tmp).glob("cmu_train/*.bvh"))
+    with training_clips(archive) as files:
         with multiprocessing.Pool(jobs) as pool:
             results = pool.imap(_clip_job, files)
             for i, (f, (x, info)) in enumerate(zip(files, results, strict=True)):
