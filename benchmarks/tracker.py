@@ -27,14 +27,19 @@ def timed_updates(tr: Tracker, frames, device: str) -> tuple[list[float], list]:
 def bench_tracker(
     device: str, persons: list[int], frames: int = 150, config: TrackerConfig | None = None
 ) -> list[dict]:
-    """Print and return median ms per update() (after the first 10 frames) per person count."""
+    """Print and return median ms per update() (after the first 10 frames) per person count; where the config
+    filters its output, the same scene without the filter too (same process, one after the other)."""
     cfg = config or TrackerConfig()
     print(f"# tracker: ms per update(), solver {cfg.solver.value}, {cfg.iterations} iterations, layout body25, "
           f"device {device_name(device)}")  # fmt: skip
-    print(f"{'persons':>8} {'frames':>7} {'median ms':>10} {'p90 ms':>8} {'tracked':>8}")
+    print(f"{'persons':>8} {'frames':>7} {'median ms':>10} {'p90 ms':>8} {'tracked':>8} {'unfiltered ms':>14}")
     rows = []
     for n in persons:
         scene = crowd_scene(n, frames, seed=n)
+        unfiltered = float("nan")
+        if cfg.output_filter:
+            tr = Tracker(scene.camera, cfg.replace(output_filter=False), layout="body25", device=device)
+            unfiltered = float(np.median(np.array(timed_updates(tr, scene.frames, device)[0][10:]) * 1e3))
         tr = Tracker(scene.camera, cfg, layout="body25", device=device)
         times, all_states = timed_updates(tr, scene.frames, device)
         tracked = [sum(s.detection >= 0 for s in states) for states in all_states]
@@ -47,9 +52,11 @@ def bench_tracker(
             "tracked": float(np.mean(tracked[10:])),
             "iterations": cfg.iterations,
             "device": device_name(device),
+            "unfiltered_ms": unfiltered,
         }
         rows.append(row)
-        print(f"{n:>8} {frames:>7} {row['median_ms']:>10.2f} {row['p90_ms']:>8.2f} {row['tracked']:>8.1f}")
+        print(f"{n:>8} {frames:>7} {row['median_ms']:>10.2f} {row['p90_ms']:>8.2f} {row['tracked']:>8.1f} "
+              f"{unfiltered:>14.2f}")  # fmt: skip
         if n == max(persons):
             phases = phase_profile(tr, scene.frames[-20:], device)
             text = ", ".join(f"{k} {v:.2f}" for k, v in phases.items())

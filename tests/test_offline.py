@@ -64,8 +64,15 @@ def test_offline_refinement_beats_online_on_the_same_input():
         PersonSpec(1.80, (0.2, 4.2), (0.2, 4.2), motion="crouch", facing=-2.0),
     ]
     scene = make_scene(persons, 45, layout="body25", noise_px=4.0, seed=5)
-    tr, online = _track(scene, TrackerConfig())
+    tr, online = _track(scene, TrackerConfig(output_filter=False))  # the per-frame fit as it is
     refined = refine(tr, online, tr.observation_log)
+    # The refinement starts from the fits the log kept, not from the reported poses: with the online output filter
+    # on (smoothed, so lagging poses reported) it gives the same result.
+    tr_f, online_f = _track(scene, TrackerConfig())
+    refined_f = refine(tr_f, online_f, tr_f.observation_log)
+    for a, b in zip(refined, refined_f, strict=True):
+        for sa, sb in zip(a, b, strict=True):
+            np.testing.assert_allclose(sa.joints_cam, sb.joints_cam, atol=1e-6)
     rel_on, acc_on = _errors(scene, online)
     rel_off, acc_off = _errors(scene, refined)
     assert set(rel_on) == set(rel_off) == {0, 1, 2}

@@ -186,7 +186,7 @@ def test_stature_follows_the_segment_scales():
 
 
 def test_joint_rotations_equal_forward_kinematics():
-    """The batched rotations-only FK (per-frame streaming) is the reference FK's rotations, for the human and a
+    """The batched FK (per-frame streaming and the output filter) is the reference FK, for the human and a
     non-human skeleton, batched and single."""
     for skel in (load_skeleton(), load_skeleton("examples/robot_arm.json")):
         rng = np.random.default_rng(4)
@@ -196,3 +196,10 @@ def test_joint_rotations_equal_forward_kinematics():
         _, rot = skel.forward_kinematics(dof, 1.7, q)
         np.testing.assert_allclose(skel.joint_rotations(dof, q), rot, atol=1e-12)
         np.testing.assert_allclose(skel.joint_rotations(dof[2], q[2]), rot[2], atol=1e-12)
+        # The batched positions too (the output filter's FK), segment scales and per-row sizes included.
+        size = rng.uniform(1.4, 1.9, 5)
+        pos, rot = skel.forward_kinematics(dof, size, q)
+        pos_b, rot_b = skel.joint_poses(dof, size, q)
+        np.testing.assert_allclose(pos_b, pos, atol=1e-12)
+        np.testing.assert_allclose(rot_b, rot, atol=1e-12)
+        np.testing.assert_allclose(skel.joint_poses(dof[2], size[2], q[2])[0], pos[2], atol=1e-12)

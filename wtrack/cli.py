@@ -166,6 +166,13 @@ def _config(args):
         raise UsageError(str(e)) from None
 
 
+def _with_fps(cfg, args, fps: float):
+    """The tracker settings at the input's frame rate (the output filter's time base), unless --set fps= gave one."""
+    if any(item.partition("=")[0].strip() == "fps" for item in (args.set or [])):
+        return cfg
+    return cfg.replace(fps=float(fps))
+
+
 class _HelpConfig(argparse.Action):
     """--help-config: every tracker setting with its type, default and meaning, then exit."""
 
@@ -354,6 +361,7 @@ def cmd_track(args) -> int:
             motion = CameraRotation(camera)  # the intrinsics as given: the floor found later does not change them
         frames = (pipelined if use_pipeline else sequential)(source, detector, args.max_frames, motion=motion)
     camera, cfg = _self_calibration(args, camera, cfg, layout, seq if args.keypoints else None)
+    cfg = _with_fps(cfg, args, fps)
     tracker = Tracker(camera, cfg, skeleton=args.skeleton, layout=layout, device=device)
     if images is None and outputs.preview is not None:
         outputs.preview_size = size
@@ -557,6 +565,7 @@ def cmd_batch(args) -> int:
     camera = _camera(args, size)
     layout = layouts.pop()
     fps = args.fps or 30.0
+    cfg = _with_fps(cfg, args, fps)
     t0 = time.perf_counter()
     cap = max(slot_bound(s.frames, cfg.max_age) for s in seqs)
     bt = BatchTracker(camera, len(seqs), cfg, capacity=cap, skeleton=args.skeleton, layout=layout, device=device)

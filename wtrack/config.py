@@ -63,6 +63,15 @@ class TrackerConfig:
     acceleration error; the undamped prediction overshoots and lets standing people drift along the viewing ray."""
     smooth_translation_scale: float = 0.1
     """Root motion [m] that costs as much smoothness as one radian of joint motion."""
+    output_filter: bool = True
+    """Filter each reported pose with a One-Euro filter (:mod:`wtrack.smoothing`; not in the paper): causal, adaptive
+    (a still joint is smoothed, a moving one follows), on the output only — the tracker's own state stays the fit."""
+    filter_cutoff: float = 1.0
+    """The output filter's cutoff [Hz] for a still pose parameter."""
+    filter_beta: float = 1.0
+    """The output filter's cutoff increase [Hz] per rad/s of a joint angle's speed (segment scales: per unit/s)."""
+    fps: float = 30.0
+    """Frame rate of the input [Hz] (the output filter's time base); ``wtrack track`` sets the input's."""
     sigma_fraction: float = 0.1
     """σ of the Gaussian fit term (Eq. 5) as a fraction of the person's projected size in pixels."""
     sigma_anneal_new: float = 10.0
@@ -198,6 +207,9 @@ class TrackerConfig:
             "w_contact": self.w_contact >= 0,
             "lost_velocity_decay": 0 <= self.lost_velocity_decay <= 1,
             "velocity_damping": 0 <= self.velocity_damping <= 1,
+            "filter_cutoff": self.filter_cutoff > 0,
+            "filter_beta": self.filter_beta >= 0,
+            "fps": self.fps > 0,
             "w_pose": self.w_pose is None or self.w_pose >= 0,
             "w_prior": self.w_prior >= 0,
         }
@@ -236,6 +248,7 @@ class TrackerConfig:
             depth_fraction=0.3,
             w_floor=0.0,
             w_contact=0.0,
+            output_filter=False,
         )
         return replace(base, **overrides)
 

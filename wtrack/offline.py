@@ -44,13 +44,19 @@ class ObservationLog:
     """What the tracker fitted each frame, kept for :func:`refine`: per (track id, frame index) the observed
     keypoints [px] (undistorted) [K, 2], their confidences [K] and σ [px]; per track its geometry (size, offsets,
     rest-pose base) as (first frame, geometry) versions, a new one whenever it changes (a size refined, a track
-    re-identified from another slot)."""
+    re-identified from another slot); per (track id, frame index) the fitted pose [D] where given — the refinement
+    starts from it rather than from the reported pose, which the online output filter has smoothed (and so
+    lagged)."""
 
     obs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
     geometry: dict[int, list[tuple[int, _TrackGeometry]]] = field(default_factory=dict)
+    fit: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
 
-    def add(self, frame: int, track_id: int, obs: np.ndarray, w: np.ndarray, sigma: float, geometry) -> None:
+    def add(self, frame: int, track_id: int, obs: np.ndarray, w: np.ndarray, sigma: float, geometry,
+            fit: np.ndarray | None = None) -> None:  # fmt: skip
         self.obs[(int(track_id), int(frame))] = (obs.astype(np.float32), w.astype(np.float32), float(sigma))
+        if fit is not None:
+            self.fit[(int(track_id), int(frame))] = np.array(fit, dtype=np.float64)
         g = _TrackGeometry(*geometry)
         versions = self.geometry.setdefault(int(track_id), [])
         last = versions[-1][1] if versions else None
@@ -160,7 +166,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
     kpoff, kp_floor, base = np.zeros((N, K, 3)), np.zeros((N, K)), np.zeros((N, 4))
     for i, (tid, seq, g) in enumerate(rows):
         sl = slice(first[i], first[i] + len(seq))
-        theta[sl] = [states[fi][k].dof for fi, k in seq]
+        theta[sl] = [log.fit.get((tid, fi + offset), states[fi][k].dof) for fi, k in seq]
         for j, (fi, _) in enumerate(seq):
             o = log.obs.get((tid, fi + offset))
             if o is not None:

@@ -192,6 +192,26 @@ class Skeleton:
             rot[..., j, :, :] = r
         return pos, rot
 
+    def joint_poses(
+        self, dof: np.ndarray, size: float | np.ndarray, root_base: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`forward_kinematics` in a few batched products (one per tree level), for per-frame use (the
+        tracker's output filter): joint positions [..., J, 3] and rotation matrices [..., J, 3, 3], camera frame.
+        ``dof`` [..., D], ``size`` a scalar or [...], ``root_base`` [..., 4] or [4]."""
+        dof = np.asarray(dof, dtype=np.float64)
+        batch = dof.shape[:-1]
+        rot = self.joint_rotations(dof, root_base)
+        size = np.broadcast_to(np.asarray(size, dtype=np.float64), batch)
+        sd = self.joint_scale_dof
+        scaled = np.concatenate([dof, np.zeros(batch + (1,))], axis=-1)[..., np.where(sd >= 0, sd, self.dof_count)]
+        bone = self.bone_fraction * (size[..., None] * (1.0 + scaled))[..., None]  # [..., J, 3]
+        pos = np.empty(batch + (self.joint_count, 3))
+        pos[..., 0, :] = dof[..., 0:3]
+        for idx, par in self._rotation_plan[1]:
+            step = np.einsum("...jab,...jb->...ja", rot[..., par, :, :], bone[..., idx, :])
+            pos[..., idx, :] = pos[..., par, :] + step
+        return pos, rot
+
     def joint_rotations(self, dof: np.ndarray, root_base: np.ndarray) -> np.ndarray:
         """Joint rotation matrices [..., J, 3, 3] (camera frame) alone: :meth:`forward_kinematics`'s rotations in a
         few batched products (all joints' local rotations at once, then one product per tree level), for per-frame

@@ -45,6 +45,12 @@ class Slots:
         locked: consecutive frames in which the track's fit left confident keypoints far outside its robust fit
             term (a limb stuck in the wrong depth: see ``Tracker._recovery``), int64.
         app: the track's appearance descriptor (a slow running mean), [capacity, F]; app_n: frames averaged.
+        out_pose, out_rate: the output filter's pose [m, rad] and its rate of change [per s] as last reported,
+            [capacity, D] (see :mod:`wtrack.smoothing`).
+        out_id, out_frame: the track id and the frame the output filter's state belongs to (it restarts where
+            either differs: a new track in the slot, a gap), int64.
+        out_noise: the track's running keypoint noise (median reprojection error over the person's projected size),
+            which sets how strongly the output filter smooths.
     """
 
     id: np.ndarray
@@ -70,6 +76,11 @@ class Slots:
     app_n: np.ndarray
     size_samples: np.ndarray
     size_count: np.ndarray
+    out_pose: np.ndarray
+    out_rate: np.ndarray
+    out_id: np.ndarray
+    out_frame: np.ndarray
+    out_noise: np.ndarray
 
     @classmethod
     def empty(cls, capacity: int, dof_count: int, joint_count: int, keypoint_count: int) -> Slots:
@@ -99,6 +110,11 @@ class Slots:
             app_n=np.zeros(n, dtype=np.int64),
             size_samples=np.full((n, MAX_SIZE_SAMPLES), np.nan),
             size_count=np.zeros(n, dtype=np.int64),
+            out_pose=np.zeros((n, dof_count)),
+            out_rate=np.zeros((n, dof_count)),
+            out_id=np.full(n, -1, dtype=np.int64),
+            out_frame=np.full(n, -2, dtype=np.int64),
+            out_noise=np.zeros(n),
         )
 
     @property

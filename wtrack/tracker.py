@@ -44,6 +44,7 @@ from .roles import LayoutRoles, group_mean
 from .sizing import size_from_ground
 from .skeleton import Skeleton, load_skeleton
 from .slots import MAX_SIZE_SAMPLES, Slots
+from .smoothing import OneEuro
 from .types import Detections, PersonState, TrackStatus
 
 
@@ -161,6 +162,15 @@ RECOVERY_ANNEAL = 3.0
 
 UPRIGHT_FRACTION = 0.95
 """A fit whose top joint stands this fraction of its rest height above its lowest joint counts as upright."""
+
+
+FILTER_NOISE = 0.015
+"""Keypoint noise (median reprojection error over the projected size) at and above which the output filter runs
+at its configured cutoffs (wtrack eval's realistic noise: 0.015; low: 0.0075; heavy: 0.03)."""
+FILTER_MAX_SCALE = 4.0
+"""The most the output filter's cutoffs are raised for clean keypoints."""
+FILTER_NOISE_RATE = 0.1
+"""Per-frame rate of the running keypoint noise (an exponential mean over about ten frames)."""
 
 
 def _subset(cand: Candidates, cols: np.ndarray) -> Candidates:
@@ -281,6 +291,13 @@ class Tracker:
             trunk = np.array([n.startswith("spine") for n in self.skeleton.dof_names])
             self._recovery_start = (bent, np.flatnonzero((bent != 0) & ~trunk))
         self._scale_dofs = self.skeleton.dof_kind == DofKind.SCALE
+        self._filter = None
+        if c.output_filter:
+            self._filter = OneEuro(c.filter_cutoff, c.filter_beta, c.fps)
+        # The root's translation is reported as fitted: it jitters little (floor contact and smoothness hold it: 14
+        # mm/frame² acceleration error on wtrack eval at realistic noise, against 47 for the joints) and filtering it
+        # lagged walkers by 4 mm.
+        self._filtered_dofs = np.flatnonzero(self.skeleton.dof_kind != DofKind.TRANSLATION)
         rest = self.skeleton.rest_joint_positions(1.0)[:, 1]
         self._upright_extent = (int(np.argmax(rest)), float(rest.max() - rest.min()))  # top joint, its rest height
         self.transfer = Transfer()
@@ -340,6 +357,7 @@ class Tracker:
         self.slots.id[:] = -1
         self.slots.hist_n[:] = 0
         self.slots.tentative[:] = False
+        self.slots.out_id[:] = -1
         self.frame = 0
 
     @property
@@ -535,7 +553,7 @@ class Tracker:
             for s in confirmed_solved:
                 self.observation_log.add(self.frame, sl.id[s], frame.obs[s], frame.w[s], frame.sigma[s],
                                          (float(sl.size[s]), sl.bone[s].copy(), sl.kpoff[s].copy(), sl.base[s].copy(),
-                                          sl.kp_floor[s].copy()))  # fmt: skip
+                                          sl.kp_floor[s].copy()), fit=sl.hist1[s])  # fmt: skip
 
         residual = np.linalg.norm(kp - frame.obs, axis=2)
         residual[frame.w <= 0] = np.nan
@@ -547,11 +565,15 @@ class Tracker:
         # Per person only what differs: the world joints and statures of everyone reported in one call each.
         shown = joints[reported] if frame.pred_px is not None else np.where(
             solve[reported][:, None, None], joints[reported], 0.0)  # fmt: skip
+        shown_dof = sl.hist1[reported].copy()
+        if self._filter is not None:
+            noise = self._keypoint_noise(residual[reported], frame.sigma[reported])
+            shown_dof, shown, quats = self._filter_output(reported, solve, switched, noise, shown_dof, shown, quats)
         worlds = self.camera.cam_to_world(shown) if self.camera.has_extrinsics else None
-        statures = self.skeleton.stature(sl.size[reported], sl.hist1[reported])
+        statures = self.skeleton.stature(sl.size[reported], shown_dof)
         for r, s in enumerate(reported):
             if solve[s]:
-                jc, kps, res, conf_s = joints[s], kp[s], residual[s], float(confidence[s])
+                jc, kps, res, conf_s = shown[r], kp[s], residual[s], float(confidence[s])
                 new = frame.confirmed[s] or (frame.is_new[s] and cfg.confirm_frames <= 1)
                 status = TrackStatus.NEW if new else TrackStatus.TRACKED
                 det_index = int(src[frame.det_of_slot[s]])
@@ -565,7 +587,7 @@ class Tracker:
                     id=int(sl.id[s]),
                     status=status,
                     size=float(sl.size[s]),
-                    dof=sl.hist1[s].copy(),
+                    dof=shown_dof[r],
                     joints_cam=jc.copy(),
                     joints_world=worlds[r] if worlds is not None else None,
                     keypoints_2d=kps.copy(),
@@ -582,6 +604,62 @@ class Tracker:
         out.sort(key=lambda p: p.id)
         self.frame += 1
         return out
+
+    def _keypoint_noise(self, residual: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """Each row's median reprojection error [px] over the person's projected size [px] (σ / sigma_fraction);
+        ``residual`` [n, K] (NaN where unobserved), ``sigma`` [n]. NaN where fewer than 3 keypoints were seen."""
+        finite = np.isfinite(residual)
+        seen = finite.sum(1)
+        # The (lower) median of the finite values: unobserved ones sort last (np.nanmedian costs 0.5 ms a call).
+        ordered = np.sort(np.where(finite, residual, np.inf), axis=1)
+        med = np.take_along_axis(ordered, np.maximum(seen - 1, 0)[:, None] // 2, axis=1)[:, 0]
+        med = np.where(seen >= 3, med, np.nan)
+        return med * self.config.sigma_fraction / np.maximum(sigma, 1e-9)
+
+    def _filter_output(self, reported: np.ndarray, solve: np.ndarray, switched: list[int], noise: np.ndarray,
+                       dof: np.ndarray, joints: np.ndarray, quats: np.ndarray) -> tuple[np.ndarray, ...]:  # fmt: skip
+        """The reported poses through the output filter (:mod:`wtrack.smoothing`).
+
+        The cutoffs rise where the keypoints are clean: a track's running keypoint noise (``noise``, the median
+        reprojection error over the projected size) below ``FILTER_NOISE`` scales them by (FILTER_NOISE / noise)²,
+        up to ×4. A fixed filter strong enough for a phone detector's jitter lags a clean detector's fast motion
+        (wtrack eval, low noise: MPJPE 67.5 → 72.3 mm at the realistic setting's cutoffs; 68.2 at four times them).
+
+        Args:
+            reported: the reported slots, [n]; ``solve``: slots fitted this frame, [S]; ``switched``: slots whose
+                fit jumped to another start (hypotheses, recovery), where the filter restarts; ``noise``: this
+                frame's keypoint noise of the reported slots, [n] (NaN where not measured).
+            dof, joints: the reported poses [n, D] and joint positions [n, J, 3] (camera frame); ``quats``: every
+                slot's joint orientations [S, J, 4] (x, y, z, w).
+        Returns:
+            the filtered poses, their joint positions and the orientations (filtered rows replaced); a lost
+            track's prediction is shown as it is.
+        """
+        sl = self.slots
+        rows = np.flatnonzero(solve[reported])
+        if not len(rows):
+            return dof, joints, quats
+        s = reported[rows]
+        restart = (sl.out_id[s] != sl.id[s]) | (sl.out_frame[s] != self.frame - 1) | np.isin(s, switched)
+        fresh = sl.out_id[s] != sl.id[s]
+        level = noise[rows]
+        level = np.where(np.isfinite(level), level, np.where(fresh, FILTER_NOISE, sl.out_noise[s]))
+        running = (1.0 - FILTER_NOISE_RATE) * sl.out_noise[s] + FILTER_NOISE_RATE * level
+        sl.out_noise[s] = np.where(fresh, level, running)
+        scale = np.clip((FILTER_NOISE / np.maximum(sl.out_noise[s], 1e-9)) ** 2, 1.0, FILTER_MAX_SCALE)
+        cols = self._filtered_dofs
+        value, rate = sl.out_pose[s][:, cols], sl.out_rate[s][:, cols]
+        self._filter.step(dof[rows][:, cols], value, rate, restart, scale)
+        sl.out_pose[np.ix_(s, cols)], sl.out_rate[np.ix_(s, cols)] = value, rate
+        sl.out_id[s], sl.out_frame[s] = sl.id[s], self.frame
+        dof = dof.copy()
+        dof[np.ix_(rows, cols)] = value
+        pos, rot = self.skeleton.joint_poses(dof[rows], sl.size[s], sl.base[s])
+        joints = joints.copy()
+        joints[rows] = pos
+        quats = quats.copy()
+        quats[s] = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(len(s), -1, 4)
+        return dof, joints, quats
 
     # ---- per-frame input and prediction ----------------------------------------------------------------------
     def _candidates(self, det: Detections) -> Candidates:

@@ -322,7 +322,7 @@ def evaluate(scene, cfg: TrackerConfig, device: str | None = None, camera_info: 
                      "focal_err_pct": (est.focal / true.fx - 1) * 100}  # fmt: skip
             camera = est.camera(camera)
         cfg = cfg.replace(self_calibrate=False)
-    tr = Tracker(camera, cfg, layout=scene.layout, device=device)
+    tr = Tracker(camera, cfg.replace(fps=scene.fps), layout=scene.layout, device=device)
     ji = [skel.joint_index(n) for n in EVAL_JOINTS]
     scorer = SequenceScorer(joints=ji, bones=[(int(skel.joint_parent[j]), j) for j in ji if j > 0 and
                                               int(skel.joint_parent[j]) in ji], sizes=scene.sizes)  # fmt: skip
