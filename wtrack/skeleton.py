@@ -208,8 +208,7 @@ class Skeleton:
         pos = np.empty(batch + (self.joint_count, 3))
         pos[..., 0, :] = dof[..., 0:3]
         for idx, par in self._rotation_plan[1]:
-            step = np.einsum("...jab,...jb->...ja", rot[..., par, :, :], bone[..., idx, :])
-            pos[..., idx, :] = pos[..., par, :] + step
+            pos[..., idx, :] = pos[..., par, :] + (rot[..., par, :, :] @ bone[..., idx, :, None])[..., 0]
         return pos, rot
 
     def joint_rotations(self, dof: np.ndarray, root_base: np.ndarray) -> np.ndarray:
@@ -651,3 +650,48 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     # One product and one matrix product: a frame's joints in a few microseconds (live output converts every frame).
     m = (q[..., _QI] * q[..., _QJ]) @ _QW + _QC
     return m.reshape(q.shape[:-1] + (3, 3))
+
+
+def _shepperd_forms() -> tuple[np.ndarray, np.ndarray]:
+    """Shepperd's four candidate (unnormalised) quaternions (x, y, z, w) of a rotation matrix as one linear map of
+    its nine entries plus a constant: (W [16, 9], c [16]), candidate i's components at rows 4i..4i+3."""
+    W, c = np.zeros((4, 4, 9)), np.zeros((4, 4))
+    e = lambda r, k: 3 * r + k  # noqa: E731  (the index of m[r, k] among the nine)
+    # Candidate 0 (trace largest): (m21 - m12, m02 - m20, m10 - m01, 1 + m00 + m11 + m22).
+    W[0, 0, [e(2, 1), e(1, 2)]] = 1, -1
+    W[0, 1, [e(0, 2), e(2, 0)]] = 1, -1
+    W[0, 2, [e(1, 0), e(0, 1)]] = 1, -1
+    W[0, 3, [e(0, 0), e(1, 1), e(2, 2)]], c[0, 3] = 1, 1
+    # Candidate 1 (m00 largest): (1 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12).
+    W[1, 0, [e(0, 0), e(1, 1), e(2, 2)]], c[1, 0] = (1, -1, -1), 1
+    W[1, 1, [e(0, 1), e(1, 0)]] = 1
+    W[1, 2, [e(0, 2), e(2, 0)]] = 1
+    W[1, 3, [e(2, 1), e(1, 2)]] = 1, -1
+    # Candidate 2 (m11 largest): (m01 + m10, 1 - m00 + m11 - m22, m12 + m21, m02 - m20).
+    W[2, 0, [e(0, 1), e(1, 0)]] = 1
+    W[2, 1, [e(0, 0), e(1, 1), e(2, 2)]], c[2, 1] = (-1, 1, -1), 1
+    W[2, 2, [e(1, 2), e(2, 1)]] = 1
+    W[2, 3, [e(0, 2), e(2, 0)]] = 1, -1
+    # Candidate 3 (m22 largest): (m02 + m20, m12 + m21, 1 - m00 - m11 + m22, m10 - m01).
+    W[3, 0, [e(0, 2), e(2, 0)]] = 1
+    W[3, 1, [e(1, 2), e(2, 1)]] = 1
+    W[3, 2, [e(0, 0), e(1, 1), e(2, 2)]], c[3, 2] = (-1, -1, 1), 1
+    W[3, 3, [e(1, 0), e(0, 1)]] = 1, -1
+    return W.reshape(16, 9), c.reshape(16)
+
+
+_SHEPPERD_W, _SHEPPERD_C = _shepperd_forms()
+
+
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    """Unit quaternions (x, y, z, w), w ≥ 0, of rotation matrices [..., 3, 3] (Shepperd's method, vectorised as one
+    matrix product for the four candidate forms: a frame's few dozen bones in tens of microseconds)."""
+    m = np.asarray(m, dtype=np.float64)
+    flat = m.reshape(m.shape[:-2] + (9,))
+    cand = (flat @ _SHEPPERD_W.T + _SHEPPERD_C).reshape(m.shape[:-2] + (4, 4))
+    # Each form is well conditioned where its diagonal term (trace, m00, m11, m22) is the largest.
+    diag = flat[..., [0, 4, 8]]
+    pick = np.argmax(np.concatenate([diag.sum(-1, keepdims=True), diag], -1), axis=-1).reshape(-1)
+    q = cand.reshape(-1, 4, 4)[np.arange(pick.size), pick].reshape(cand.shape[:-2] + (4,))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0, -q, q)

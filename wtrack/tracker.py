@@ -42,7 +42,7 @@ from .model import contact_keypoints, model_for_config, person_offsets
 from .placement import facing_bases, root_from_torso
 from .roles import LayoutRoles, group_mean
 from .sizing import size_from_ground
-from .skeleton import Skeleton, load_skeleton
+from .skeleton import Skeleton, load_skeleton, matrix_to_quat
 from .slots import MAX_SIZE_SAMPLES, Slots
 from .smoothing import OneEuro
 from .types import Detections, PersonState, TrackStatus
@@ -658,7 +658,7 @@ class Tracker:
         joints = joints.copy()
         joints[rows] = pos
         quats = quats.copy()
-        quats[s] = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(len(s), -1, 4)
+        quats[s] = matrix_to_quat(rot)
         return dof, joints, quats
 
     # ---- per-frame input and prediction ----------------------------------------------------------------------

@@ -34,7 +34,7 @@ from pythonosc.parsing import osc_types
 from scipy.spatial.transform import Rotation
 
 from ..record import stage_transform
-from ..skeleton import Skeleton, quat_to_matrix
+from ..skeleton import Skeleton, matrix_to_quat, quat_to_matrix
 from ..types import PersonState
 
 HUMANOID_BONES = {
@@ -123,51 +123,6 @@ class HumanoidMap:
         # A child's offset seen from the parent's T-pose frame: C_parent^T · rest offset.
         local = np.einsum("kba,kb->ka", self.t_pose[par], off)
         return local @ BODY_TO_UNITY.T
-
-
-def _shepperd_forms() -> tuple[np.ndarray, np.ndarray]:
-    """Shepperd's four candidate (unnormalised) quaternions (x, y, z, w) of a rotation matrix as one linear map of
-    its nine entries plus a constant: (W [16, 9], c [16]), candidate i's components at rows 4i..4i+3."""
-    W, c = np.zeros((4, 4, 9)), np.zeros((4, 4))
-    e = lambda r, k: 3 * r + k  # noqa: E731  (the index of m[r, k] among the nine)
-    # Candidate 0 (trace largest): (m21 - m12, m02 - m20, m10 - m01, 1 + m00 + m11 + m22).
-    W[0, 0, [e(2, 1), e(1, 2)]] = 1, -1
-    W[0, 1, [e(0, 2), e(2, 0)]] = 1, -1
-    W[0, 2, [e(1, 0), e(0, 1)]] = 1, -1
-    W[0, 3, [e(0, 0), e(1, 1), e(2, 2)]], c[0, 3] = 1, 1
-    # Candidate 1 (m00 largest): (1 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12).
-    W[1, 0, [e(0, 0), e(1, 1), e(2, 2)]], c[1, 0] = (1, -1, -1), 1
-    W[1, 1, [e(0, 1), e(1, 0)]] = 1
-    W[1, 2, [e(0, 2), e(2, 0)]] = 1
-    W[1, 3, [e(2, 1), e(1, 2)]] = 1, -1
-    # Candidate 2 (m11 largest): (m01 + m10, 1 - m00 + m11 - m22, m12 + m21, m02 - m20).
-    W[2, 0, [e(0, 1), e(1, 0)]] = 1
-    W[2, 1, [e(0, 0), e(1, 1), e(2, 2)]], c[2, 1] = (-1, 1, -1), 1
-    W[2, 2, [e(1, 2), e(2, 1)]] = 1
-    W[2, 3, [e(0, 2), e(2, 0)]] = 1, -1
-    # Candidate 3 (m22 largest): (m02 + m20, m12 + m21, 1 - m00 - m11 + m22, m10 - m01).
-    W[3, 0, [e(0, 2), e(2, 0)]] = 1
-    W[3, 1, [e(1, 2), e(2, 1)]] = 1
-    W[3, 2, [e(0, 0), e(1, 1), e(2, 2)]], c[3, 2] = (-1, -1, 1), 1
-    W[3, 3, [e(1, 0), e(0, 1)]] = 1, -1
-    return W.reshape(16, 9), c.reshape(16)
-
-
-_SHEPPERD_W, _SHEPPERD_C = _shepperd_forms()
-
-
-def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions (x, y, z, w), w ≥ 0, of rotation matrices [..., 3, 3] (Shepperd's method, vectorised as one
-    matrix product for the four candidate forms: a frame's few dozen bones in tens of microseconds)."""
-    m = np.asarray(m, dtype=np.float64)
-    flat = m.reshape(m.shape[:-2] + (9,))
-    cand = (flat @ _SHEPPERD_W.T + _SHEPPERD_C).reshape(m.shape[:-2] + (4, 4))
-    # Each form is well conditioned where its diagonal term (trace, m00, m11, m22) is the largest.
-    diag = flat[..., [0, 4, 8]]
-    pick = np.argmax(np.concatenate([diag.sum(-1, keepdims=True), diag], -1), axis=-1).reshape(-1)
-    q = cand.reshape(-1, 4, 4)[np.arange(pick.size), pick].reshape(cand.shape[:-2] + (4,))
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:4] < 0, -q, q)
 
 
 @functools.lru_cache(maxsize=256)
