@@ -144,3 +144,30 @@ def test_cli_estimates_the_floor_and_saves_the_camera(tmp_path):
     assert rc == 0 and "estimated" not in json.loads((tmp_path / "r2.json").read_text())["camera"]
     assert main(["track", "--keypoints", str(tmp_path / "kp.npz"), "--fov", "60", "--estimate-focal", "--out",
                  str(tmp_path / "r3.json"), "--quiet"]) == 2  # fmt: skip
+
+
+def test_the_population_height_sets_the_scale():
+    """Children (mean stature 1.30 m): the floor's scale is the population's, so told nothing the camera comes out
+    1.70 / 1.30 too high and everyone too tall; told ``population_height`` the camera height and sizes are right."""
+    cam = _camera(2.0, 10.0, 60)
+    rng = np.random.default_rng(3)
+    people = []
+    for i, size in enumerate(1.30 + np.array([-0.08, -0.04, 0.0, 0.0, 0.04, 0.08])):
+        a, b = (rng.uniform(-3, 3), rng.uniform(3.5, 9)), (rng.uniform(-3, 3), rng.uniform(3.5, 9))
+        people.append(PersonSpec(size, a, b, motion="walk", phase=i))
+    scene = make_scene(people, 90, camera=cam, layout="body25", noise_px=1.0, seed=3)
+    sizes = {}
+    for pop in (None, 1.30):
+        tr = Tracker(_intrinsics(cam), TrackerConfig(population_height=pop), layout="body25")
+        for det in scene.frames:
+            states = tr.update(det)
+        sizes[pop] = np.median([s.height for s in states if s.status.value != "lost"])
+        ratio = tr.floor.camera_height / 2.0
+        if pop is None:
+            assert ratio == pytest.approx(1.70 / 1.30, rel=0.06)
+        else:
+            assert ratio == pytest.approx(1.0, abs=HEIGHT_TOL)
+    assert sizes[1.30] == pytest.approx(1.30, rel=0.05)
+    assert sizes[None] == pytest.approx(1.70, rel=0.06)
+    with pytest.raises(ValueError, match="population_height"):
+        TrackerConfig(population_height=-1.0)

@@ -231,7 +231,7 @@ def _self_calibration(args, camera, cfg, layout: str, keypoints):
     cfg = cfg.replace(self_calibrate=on, estimate_focal=on and args.estimate_focal)
     if not on or keypoints is None:
         return camera, cfg
-    est = calibrate(keypoints, camera, roles, skeleton.size_default, estimate_focal=cfg.estimate_focal,
+    est = calibrate(keypoints, camera, roles, cfg.mean_size(skeleton), estimate_focal=cfg.estimate_focal,
                     keypoint_threshold=cfg.keypoint_threshold)  # fmt: skip
     if est is None:
         _warn("too few upright people to estimate the floor: world output is the camera frame")
@@ -831,7 +831,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--camera",
         metavar="full,intrinsics,size",
         help="what the tracker is told of each scene's camera (comma-separated; default full); without "
-        "the extrinsics the floor is self-calibrated, without a focal length that too",
+        "the extrinsics the floor is self-calibrated, without a focal length that too; intrinsics-scale and "
+        "size-scale also tell the scene's mean stature (population_height: the scale one camera cannot see)",
     )
     e.add_argument(
         "--offline",

@@ -139,6 +139,10 @@ class TrackerConfig:
     """Place each new skeleton by Eq. 2–3 (paper §4.2); False starts from the zero pose, as the paper's ablation."""
     size: float | None = None
     """Size [m] (height) of every person when the caller knows it; per-candidate sizes in Detections win."""
+    population_height: float | None = None
+    """Mean stature [m] of the people this camera sees (children, a team), which fixes the scale a self-calibrated
+    floor cannot see and the size of a person before the floor is known; None: the skeleton's default size (human:
+    1.70 m), or ``size`` where that is given."""
     heights: str | None = None
     """Known statures [m] of particular track ids, ``"ID:M,ID:M"`` (ids from an earlier run of the same input): such
     a track's skeleton is sized so that its exported height (segment scales included) is the given one."""
@@ -218,6 +222,16 @@ class TrackerConfig:
             raise ValueError("TrackerConfig: invalid " + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad))
         if self.size is not None and not self.size > 0:
             raise ValueError(f"TrackerConfig: size must be > 0 [m], got {self.size}")
+        if self.population_height is not None and not 0 < self.population_height < 1e3:
+            raise ValueError(f"TrackerConfig: population_height must be > 0 [m], got {self.population_height}")
+
+    def mean_size(self, skeleton) -> float:
+        """The population's mean size [m]: ``size`` where given, else ``population_height``, else the skeleton's
+        default size."""
+        for v in (self.size, self.population_height):
+            if v is not None:
+                return float(v)
+        return float(skeleton.size_default)
 
     @classmethod
     def paper(cls, **overrides) -> TrackerConfig:

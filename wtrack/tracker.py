@@ -315,7 +315,7 @@ class Tracker:
         self._attach(shared_data if shared_data is not None else make_data(self.model, capacity, self.device))
         self.calibration: SelfCalibration | None = None
         if c.self_calibrate and not camera.has_extrinsics and len(self.roles.upright) >= 2:
-            self.calibration = SelfCalibration(camera, self.roles, self.skeleton.size_default,
+            self.calibration = SelfCalibration(camera, self.roles, c.mean_size(self.skeleton),
                                                estimate_focal=c.estimate_focal)  # fmt: skip
         self._calibrated_at = 0
         self.observation_log = None
@@ -1057,7 +1057,7 @@ class Tracker:
             return []
         cpx, cw = cand.px[idx], cand.vis_w[idx]
         skel = self.skeleton
-        prior = float(cfg.size) if cfg.size is not None else skel.size_default
+        prior = cfg.mean_size(skel)
         size = np.full(len(idx), prior)
         fixed = np.zeros(len(idx), dtype=bool)
         if cfg.adapt_size:

@@ -283,7 +283,7 @@ SCENES = {
 }
 
 
-CAMERA_INFO = ("full", "intrinsics", "size", "intrinsics-nocal")
+CAMERA_INFO = ("full", "intrinsics", "size", "intrinsics-scale", "size-scale", "intrinsics-nocal")
 """What the tracker is told of the scene's camera: everything; the intrinsics only (the floor is self-calibrated);
 the image size only (a 60° field of view is assumed and the focal length estimated where observable); the
 intrinsics without self-calibration (everyone the default size, the camera frame as world: the baseline)."""
@@ -311,8 +311,12 @@ def evaluate(scene, cfg: TrackerConfig, device: str | None = None, camera_info: 
     if camera_info == "intrinsics-nocal":
         cfg = cfg.replace(self_calibrate=False)
     elif camera_info != "full":
+        if camera_info.endswith("-scale"):
+            # The scale one camera cannot see, told: the scene's people's mean stature (what a user filming a
+            # children's team would give), so that what is left is what self-calibration can observe.
+            cfg = cfg.replace(population_height=float(np.mean(list(scene.sizes.values()))))
         roles = LayoutRoles.build(skel, scene.layout)
-        est = calibrate(scene.frames, camera, roles, skel.size_default, estimate_focal=estimate_focal,
+        est = calibrate(scene.frames, camera, roles, cfg.mean_size(skel), estimate_focal=estimate_focal,
                         with_uncertainty=False)  # fmt: skip
         if est is not None:
             true = scene.camera
