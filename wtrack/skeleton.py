@@ -109,10 +109,19 @@ class Skeleton:
     # ---- layouts -----------------------------------------------------------------------------------------------
     def layout_sites(self, layout: str) -> np.ndarray:
         """Site index of every keypoint of ``layout``, shape [keypoint_count], int32."""
-        if layout not in self.layouts:
-            known = ", ".join(sorted(self.layouts))
-            raise ValueError(f"skeleton '{self.name}' has no keypoint layout '{layout}' (known: {known})")
-        return np.array([self.site_index(s) for s in self.layouts[layout]], dtype=np.int32)
+        got = self._layout_site_cache.get(layout)
+        if got is None:
+            if layout not in self.layouts:
+                known = ", ".join(sorted(self.layouts))
+                raise ValueError(f"skeleton '{self.name}' has no keypoint layout '{layout}' (known: {known})")
+            # Looked up once per layout: sizing a person asks for it (a dense crowd of 128: 350 times a second).
+            got = self._layout_site_cache[layout] = np.array([self.site_index(s) for s in self.layouts[layout]],
+                                                             dtype=np.int32)  # fmt: skip
+        return got.copy()
+
+    @cached_property
+    def _layout_site_cache(self) -> dict[str, np.ndarray]:
+        return {}
 
     # ---- personalisation ---------------------------------------------------------------------------------------
     @property
