@@ -79,10 +79,10 @@ def test_output_filter_removes_jitter_and_leaves_the_fit_alone():
     # What is reported is one pose: joints and orientations are the forward kinematics of the reported parameters.
     s = next(iter(filt[-1].values()))
     pos, rot = tr_filt.skeleton.forward_kinematics(s.dof, s.size, s.root_base)
-    np.testing.assert_allclose(s.joints_cam, pos, atol=1e-9)
+    np.testing.assert_allclose(s.joints_cam, pos, atol=2e-5)  # the device FK, in float32
     from scipy.spatial.transform import Rotation
 
-    np.testing.assert_allclose(Rotation.from_quat(s.joint_quats).as_matrix(), rot, atol=1e-9)
+    np.testing.assert_allclose(Rotation.from_quat(s.joint_quats).as_matrix(), rot, atol=2e-5)
     r = next(iter(raw[-1].values()))
     assert np.abs(s.dof - r.dof).max() > 1e-4  # and it differs from the fit
 

@@ -61,6 +61,13 @@ class Launcher:
         """The solve of every active slot (see :func:`wtrack.kernels.solve`)."""
         self._run("solve", self._solve)
 
+    def forward(self) -> None:
+        """FK alone of every active slot at ``data.inputs.dof_pred`` (the output filter's poses, after a solve)."""
+        self._run("forward", self._forward)
+
+    def _forward(self) -> None:
+        forward_kinematics(self.model, self.data, dof=self.data.inputs.dof_pred)
+
     def _predict(self) -> None:
         forward_kinematics(self.model, self.data, dof=self.data.inputs.dof_pred)
         project_keypoints(self.model, self.data)

@@ -489,6 +489,7 @@ class Tracker:
         cfg, sl = self.config, self.slots
         solve = frame.solve
         d = self.data
+        solved_size = sl.size.copy()  # the geometry the solve used (sizing below may refine it)
         dof, joints, kp, energy, quats = (a.astype(np.float64) for a in self.transfer.get(
             d.dof, d.kin.joint_pos, d.kp_px, d.energy, d.kin.joint_rot))  # fmt: skip
         switched = []
@@ -568,7 +569,8 @@ class Tracker:
         shown_dof = sl.hist1[reported].copy()
         if self._filter is not None:
             noise = self._keypoint_noise(residual[reported], frame.sigma[reported])
-            shown_dof, shown, quats = self._filter_output(reported, solve, switched, noise, shown_dof, shown, quats)
+            shown_dof, shown, quats = self._filter_output(reported, solve, switched, noise, shown_dof, shown, quats,
+                                                          solved_size)  # fmt: skip
         worlds = self.camera.cam_to_world(shown) if self.camera.has_extrinsics else None
         statures = self.skeleton.stature(sl.size[reported], shown_dof)
         for r, s in enumerate(reported):
@@ -617,7 +619,8 @@ class Tracker:
         return med * self.config.sigma_fraction / np.maximum(sigma, 1e-9)
 
     def _filter_output(self, reported: np.ndarray, solve: np.ndarray, switched: list[int], noise: np.ndarray,
-                       dof: np.ndarray, joints: np.ndarray, quats: np.ndarray) -> tuple[np.ndarray, ...]:  # fmt: skip
+                       dof: np.ndarray, joints: np.ndarray, quats: np.ndarray,
+                       size: np.ndarray) -> tuple[np.ndarray, ...]:  # fmt: skip
         """The reported poses through the output filter (:mod:`wtrack.smoothing`).
 
         The cutoffs rise where the keypoints are clean: a track's running keypoint noise (``noise``, the median
@@ -630,7 +633,8 @@ class Tracker:
                 fit jumped to another start (hypotheses, recovery), where the filter restarts; ``noise``: this
                 frame's keypoint noise of the reported slots, [n] (NaN where not measured).
             dof, joints: the reported poses [n, D] and joint positions [n, J, 3] (camera frame); ``quats``: every
-                slot's joint orientations [S, J, 4] (x, y, z, w).
+                slot's joint orientations [S, J, 4] (x, y, z, w); ``size``: every slot's size [m] as solved, [S]
+                (the filtered pose is shown on the geometry it was fitted with, as an unfiltered one is).
         Returns:
             the filtered poses, their joint positions and the orientations (filtered rows replaced); a lost
             track's prediction is shown as it is.
@@ -654,11 +658,25 @@ class Tracker:
         sl.out_id[s], sl.out_frame[s] = sl.id[s], self.frame
         dof = dof.copy()
         dof[np.ix_(rows, cols)] = value
-        pos, rot = self.skeleton.joint_poses(dof[rows], sl.size[s], sl.base[s])
-        joints = joints.copy()
-        joints[rows] = pos
-        quats = quats.copy()
-        quats[s] = matrix_to_quat(rot)
+        # A restarted filter reports the fit itself, whose joints are those read back.
+        rows, s = rows[~restart], s[~restart]
+        if not len(rows):
+            return dof, joints, quats
+        joints, quats = joints.copy(), quats.copy()
+        if self.launcher is not None:
+            # The FK on the device, as the solve's: one upload, one launch, one readback (on the GPU a third of the
+            # NumPy FK's host time at 32 persons). The solved slots are the active ones; the next frame uploads its
+            # own prediction before anything reads dof_pred again.
+            d = self.data
+            pose = np.zeros((self.capacity, dof.shape[1]), dtype=np.float32)
+            pose[s] = dof[rows]
+            self.transfer.put(d.inputs.dof_pred, pose)
+            self.launcher.forward()
+            pos, q = self.transfer.get(d.kin.joint_pos, d.kin.joint_rot)
+            joints[rows], quats[s] = pos[s], q[s]
+        else:  # slots shared with a batch: its launches are not this tracker's to run
+            pos, rot = self.skeleton.joint_poses(dof[rows], size[s], sl.base[s])
+            joints[rows], quats[s] = pos, matrix_to_quat(rot)
         return dof, joints, quats
 
     # ---- per-frame input and prediction ----------------------------------------------------------------------
