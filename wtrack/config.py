@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from enum import Enum
 
@@ -71,7 +72,8 @@ class TrackerConfig:
     filter_beta: float = 1.0
     """The output filter's cutoff increase [Hz] per rad/s of a joint angle's speed (segment scales: per unit/s)."""
     fps: float = 30.0
-    """Frame rate of the input [Hz] (the output filter's time base); ``wtrack track`` sets the input's."""
+    """Frame rate of the input [Hz] (the output filter's time base); ``wtrack track`` and ``wtrack batch`` set the
+    input's."""
     sigma_fraction: float = 0.1
     """σ of the Gaussian fit term (Eq. 5) as a fraction of the person's projected size in pixels."""
     sigma_anneal_new: float = 10.0
@@ -213,7 +215,7 @@ class TrackerConfig:
             "velocity_damping": 0 <= self.velocity_damping <= 1,
             "filter_cutoff": self.filter_cutoff > 0,
             "filter_beta": self.filter_beta >= 0,
-            "fps": self.fps > 0,
+            "fps": math.isfinite(self.fps) and self.fps > 0,
             "w_pose": self.w_pose is None or self.w_pose >= 0,
             "w_prior": self.w_prior >= 0,
         }
@@ -222,7 +224,8 @@ class TrackerConfig:
             raise ValueError("TrackerConfig: invalid " + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad))
         if self.size is not None and not self.size > 0:
             raise ValueError(f"TrackerConfig: size must be > 0 [m], got {self.size}")
-        if self.population_height is not None and not 0 < self.population_height < 1e3:
+        pop = self.population_height
+        if pop is not None and not (math.isfinite(pop) and pop > 0):
             raise ValueError(f"TrackerConfig: population_height must be > 0 [m], got {self.population_height}")
 
     def mean_size(self, skeleton) -> float:

@@ -50,13 +50,13 @@ class ObservationLog:
 
     obs: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
     geometry: dict[int, list[tuple[int, _TrackGeometry]]] = field(default_factory=dict)
-    fit: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    fit: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)  # float32: 4·D bytes a person-frame
 
     def add(self, frame: int, track_id: int, obs: np.ndarray, w: np.ndarray, sigma: float, geometry,
             fit: np.ndarray | None = None) -> None:  # fmt: skip
         self.obs[(int(track_id), int(frame))] = (obs.astype(np.float32), w.astype(np.float32), float(sigma))
         if fit is not None:
-            self.fit[(int(track_id), int(frame))] = np.array(fit, dtype=np.float64)
+            self.fit[(int(track_id), int(frame))] = np.array(fit, dtype=np.float32)  # as the solve's precision
         g = _TrackGeometry(*geometry)
         versions = self.geometry.setdefault(int(track_id), [])
         last = versions[-1][1] if versions else None

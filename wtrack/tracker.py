@@ -626,7 +626,8 @@ class Tracker:
         The cutoffs rise where the keypoints are clean: a track's running keypoint noise (``noise``, the median
         reprojection error over the projected size) below ``FILTER_NOISE`` scales them by (FILTER_NOISE / noise)²,
         up to ×4. A fixed filter strong enough for a phone detector's jitter lags a clean detector's fast motion
-        (wtrack eval, low noise: MPJPE 67.5 → 72.3 mm at the realistic setting's cutoffs; 68.2 at four times them).
+        (nine wtrack eval scenes, low noise: MPJPE 67.5 → 72.3 mm at the realistic setting's cutoffs; 68.2 at four
+        times them).
 
         Args:
             reported: the reported slots, [n]; ``solve``: slots fitted this frame, [S]; ``switched``: slots whose
@@ -664,9 +665,9 @@ class Tracker:
             return dof, joints, quats
         joints, quats = joints.copy(), quats.copy()
         if self.launcher is not None:
-            # The FK on the device, as the solve's: one upload, one launch, one readback (on the GPU a third of the
-            # NumPy FK's host time at 32 persons). The solved slots are the active ones; the next frame uploads its
-            # own prediction before anything reads dof_pred again.
+            # The FK on the device, as the solve's: one upload, one launch, one readback (on an H100 the filter then
+            # costs 1.09x an unfiltered update, against 1.20-1.25x with the FK in NumPy). The solved slots are the
+            # active ones; the next frame uploads its own prediction before anything reads dof_pred again.
             d = self.data
             pose = np.zeros((self.capacity, dof.shape[1]), dtype=np.float32)
             pose[s] = dof[rows]
