@@ -101,10 +101,13 @@ class PersonState:
         id: track id, unique per Tracker and never reused.
         status: new / tracked / lost.
         size: the object's size [m] (height for a human) of the personalised skeleton.
-        dof: pose parameters, shape [D]: root translation [m] (camera frame), then rotations [rad].
+        dof: pose parameters, shape [D]: root translation [m] (camera frame), then rotations [rad]; with
+            ``output_filter`` on, the filtered pose (the fit itself is the tracker's state), which ``joints_cam``,
+            ``joints_world`` and ``joint_quats`` follow.
         joints_cam: joint positions in the camera frame [m], shape [J, 3].
         joints_world: joint positions in the world frame [m] (Z up) when the camera has extrinsics, else None.
-        keypoints_2d: reprojected keypoints of the layout [px] (distortion-free image), shape [K, 2].
+        keypoints_2d: reprojected keypoints of the layout [px] (distortion-free image), shape [K, 2]: the fit's
+            (before the output filter), as ``residuals`` and ``confidence`` are.
         residuals: reprojection error per keypoint [px], NaN where the keypoint was not observed, shape [K].
         confidence: fraction of the detection's confidence explained by the fit, E_FIT / Σw, in [0, 1].
         age: frames since the track was created.
