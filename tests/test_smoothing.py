@@ -56,7 +56,7 @@ def _track(scene, cfg):
 
 def _errors(scene, states):
     ji = [scene.skeleton.joint_index(n) for n in EVAL_JOINTS]
-    pid = scene.persons and 0
+    pid = 0  # the scene's one person
     est = np.array([next(iter(s.values())).joints_cam for s in states[10:] if s])
     gt = np.array([scene.truth_joints[f][pid] for f, s in enumerate(states) if s and f >= 10])
     e = est[:, ji] - est[:, :1]

@@ -166,7 +166,8 @@ UPRIGHT_FRACTION = 0.95
 
 FILTER_NOISE = 0.015
 """Keypoint noise (median reprojection error over the projected size) at and above which the output filter runs
-at its configured cutoffs (wtrack eval's realistic noise: 0.015; low: 0.0075; heavy: 0.03)."""
+at its configured cutoffs (measured on wtrack eval, median over tracks: realistic noise 0.0145, low 0.0075, heavy
+0.029, none 0.005)."""
 FILTER_MAX_SCALE = 4.0
 """The most the output filter's cutoffs are raised for clean keypoints."""
 FILTER_NOISE_RATE = 0.1
@@ -645,8 +646,8 @@ class Tracker:
         if not len(rows):
             return dof, joints, quats
         s = reported[rows]
-        restart = (sl.out_id[s] != sl.id[s]) | (sl.out_frame[s] != self.frame - 1) | np.isin(s, switched)
-        fresh = sl.out_id[s] != sl.id[s]
+        fresh = sl.out_id[s] != sl.id[s]  # a new track in the slot
+        restart = fresh | (sl.out_frame[s] != self.frame - 1) | np.isin(s, switched)
         level = noise[rows]
         level = np.where(np.isfinite(level), level, np.where(fresh, FILTER_NOISE, sl.out_noise[s]))
         running = (1.0 - FILTER_NOISE_RATE) * sl.out_noise[s] + FILTER_NOISE_RATE * level
