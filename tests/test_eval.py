@@ -148,3 +148,49 @@ def test_a_looped_clip_plays_back_and_forth_without_a_jump():
     assert all(abs(a - b) == 1 for a, b in zip(shown[3:], shown[4:], strict=False))
     once = Placement(SimpleNamespace(frames=5), loop=False)
     assert [once.clip_frame(f) for f in range(7)] == [0, 1, 2, 3, 4, None, None]
+
+
+def test_several_noise_seeds_are_averaged_per_scene_and_summarised():
+    """`wtrack eval --seeds N`: one row per seed, combined per scene (means; switches summed), then over scenes."""
+    import zlib
+
+    from wtrack.eval.runner import combine_seeds, markdown, seed_of, summary
+
+    assert seed_of("walk", "low") == zlib.crc32(b"walk/low")  # the single-seed evaluation is unchanged
+    assert len({seed_of("walk", "low", k) for k in range(3)}) == 3
+
+    def row(scene, seed, mpjpe, switches):
+        return {
+            "scene": scene,
+            "noise": "low",
+            "config": "default",
+            "camera": "full",
+            "seed": seed,
+            "people": 2,
+            "frames": 10,
+            "mpjpe_mm": mpjpe,
+            "pa_mpjpe_mm": mpjpe / 2,
+            "root_mm": 100.0,
+            "coverage": 1.0,
+            "id_switches": switches,
+            "height_mm": float("nan"),
+            "person_frames": 20,
+        }
+
+    rows = [row("a", 0, 40.0, 0), row("a", 1, 60.0, 1), row("b", 0, 80.0, 2), row("b", 1, 100.0, 0)]
+    per_scene = combine_seeds(rows)
+    assert [(r["scene"], r["mpjpe_mm"], r["id_switches"], r["seeds"], r["person_frames"]) for r in per_scene] == [
+        ("a", 50.0, 1, 2, 40), ("b", 90.0, 2, 2, 40)]  # fmt: skip
+    (s,) = summary(rows)
+    assert s["mpjpe_mm"] == 70.0 and s["pa_mpjpe_mm"] == 35.0 and s["id_switches"] == 3 and s["scenes"] == 2
+    assert np.isnan(s["height_mm"])
+    text = markdown(rows)
+    assert "Means over 2 detector-noise seeds" in text and "| low | default | full | 2 | 70.0 | 35.0 |" in text
+
+
+def test_eval_refuses_fewer_than_one_seed(capsys):
+    from wtrack.cli import main
+
+    assert main(["eval", "--seeds", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--seeds 0" in err, err

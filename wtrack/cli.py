@@ -827,6 +827,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--noise", help="comma-separated: none,low,realistic,heavy (default low,realistic)")
     e.add_argument("--configs", help="semicolon-separated configuration names: " + "; ".join(_eval_configs()))
     e.add_argument("--frames", type=int, help="frames per scene")
+    e.add_argument("--seeds", type=int, default=1,
+                   help="detector-noise realisations per scene and noise level, averaged (default 1; the hard "
+                   "scenes' depth solutions flip with the noise, so one seed misleads by several mm)")  # fmt: skip
     e.add_argument(
         "--camera",
         metavar="full,intrinsics,size",

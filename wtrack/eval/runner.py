@@ -352,65 +352,136 @@ def evaluate(scene, cfg: TrackerConfig, device: str | None = None, camera_info: 
     return out
 
 
+def seed_of(scene: str, noise: str, k: int = 0) -> int:
+    """The detector-noise seed of a scene at a noise level, realisation ``k`` (0: the evaluation's first and, with
+    one seed, only one). Stable across runs (Python's hash() of strings is not)."""
+    return zlib.crc32((f"{scene}/{noise}" if k == 0 else f"{scene}/{noise}/{k}").encode())
+
+
 def run_eval(shared: Path, *, scenes: list[str], noises: list[str], configs: list[str], frames: int | None = None,
-             progress: bool = True, device: str | None = None,
-             cameras: tuple[str, ...] = ("full",), offline: bool = False) -> list[dict]:  # fmt: skip
+             progress: bool = True, device: str | None = None, cameras: tuple[str, ...] = ("full",),
+             offline: bool = False, seeds: int = 1) -> list[dict]:  # fmt: skip
+    """One row per scene × noise × seed × configuration × camera information (and offline beside each)."""
     rows = []
     for sname in scenes:
         spec = SCENES[sname]
         n = frames or spec.frames
         placements, camera = spec.build(shared, n)
         for noise in noises:
-            # A stable seed (Python's hash() of strings changes from run to run).
-            seed = zlib.crc32(f"{sname}/{noise}".encode())
-            scene = render(sname, placements, n, camera, NoiseModel.named(noise), seed=seed)
-            for cname, cam in ((c, k) for c in configs for k in cameras):
-                t = time.perf_counter()
-                res = evaluate(scene, CONFIGS[cname](), device, cam, offline=offline)
-                results = [(cname, res)]
-                if "offline" in res:
-                    results.append((f"{cname}, offline", res.pop("offline")))
-                for label, r in results:
-                    r.update(scene=sname, noise=noise, config=label, frames=n, people=len(placements), camera=cam)
-                    rows.append(r)
-                    if progress:
-                        print(f"  {sname:7s} {noise:9s} {label:28s} {cam:10s} "
-                              f"MPJPE {r.get('mpjpe_mm', float('nan')):6.1f} mm  "
-                              f"PA {r.get('pa_mpjpe_mm', float('nan')):5.1f}  "
-                              f"acc {r.get('accel_mm_per_frame2', float('nan')):5.1f}  "
-                              f"cov {r['coverage'] * 100:5.1f}%  "
-                              f"sw {r['id_switches']}  ({time.perf_counter() - t:.1f} s)", flush=True)  # fmt: skip
+            for k in range(seeds):
+                scene = render(sname, placements, n, camera, NoiseModel.named(noise), seed=seed_of(sname, noise, k))
+                for cname, cam in ((c, m) for c in configs for m in cameras):
+                    t = time.perf_counter()
+                    res = evaluate(scene, CONFIGS[cname](), device, cam, offline=offline)
+                    results = [(cname, res)]
+                    if "offline" in res:
+                        results.append((f"{cname}, offline", res.pop("offline")))
+                    for label, r in results:
+                        r.update(scene=sname, noise=noise, config=label, frames=n, people=len(placements),
+                                 camera=cam, seed=k)  # fmt: skip
+                        rows.append(r)
+                        if progress:
+                            print(f"  {sname:7s} {noise:9s} {label:28s} {cam:10s} "
+                                  + (f"seed {k} " if seeds > 1 else "")
+                                  + f"MPJPE {r.get('mpjpe_mm', float('nan')):6.1f} mm  "
+                                  f"PA {r.get('pa_mpjpe_mm', float('nan')):5.1f}  "
+                                  f"acc {r.get('accel_mm_per_frame2', float('nan')):5.1f}  "
+                                  f"cov {r['coverage'] * 100:5.1f}%  "
+                                  f"sw {r['id_switches']}  ({time.perf_counter() - t:.1f} s)", flush=True)  # fmt: skip
     return rows
 
 
+_GROUP = ("scene", "noise", "config", "camera")
+_SUMMED = ("id_switches", "tracks", "persons", "person_frames")
+
+
+def combine_seeds(rows: list[dict]) -> list[dict]:
+    """Rows of the same scene, noise, configuration and camera information (several noise seeds) as one: numbers
+    averaged over the seeds (identity switches, tracks and person-frames summed), ``seeds`` their count."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r.get(k, "full") for k in _GROUP), []).append(r)
+    out = []
+    for members in groups.values():
+        c = {k: v for k, v in members[0].items() if not isinstance(v, (int, float)) or isinstance(v, bool)}
+        for k, v in members[0].items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                vals = [m[k] for m in members if m.get(k) is not None]
+                if k in _SUMMED:
+                    c[k] = int(sum(vals))
+                elif k in ("frames", "people"):
+                    c[k] = v
+                else:
+                    finite = [float(x) for x in vals if np.isfinite(x)]
+                    c[k] = float(np.mean(finite)) if finite else float("nan")
+        c["seeds"] = len(members)
+        c.pop("seed", None)
+        out.append(c)
+    return out
+
+
+def summary(rows: list[dict]) -> list[dict]:
+    """Means over scenes (after :func:`combine_seeds`) per noise, configuration and camera information; identity
+    switches summed."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in combine_seeds(rows):
+        groups.setdefault((r["noise"], r["config"], r.get("camera", "full")), []).append(r)
+    out = []
+    for (noise, config, camera), members in groups.items():
+        s = {"noise": noise, "config": config, "camera": camera, "scenes": len(members), "seeds": members[0]["seeds"]}
+        for k in ("mpjpe_mm", "pa_mpjpe_mm", "root_mm", "accel_mm_per_frame2", "height_mm", "coverage"):
+            vals = [float(m[k]) for m in members if m.get(k) is not None and np.isfinite(m[k])]
+            s[k] = float(np.mean(vals)) if vals else float("nan")
+        s["id_switches"] = int(sum(m["id_switches"] for m in members))
+        out.append(s)
+    return out
+
+
 def markdown(rows: list[dict]) -> str:
+    """Per scene (averaged over noise seeds where there are several), then the means over scenes."""
+    seeds = max((int(r.get("seed", 0)) for r in rows), default=0) + 1
+    rows = combine_seeds(rows)
     calib = any(r.get("camera", "full") != "full" for r in rows)
+    lines = [f"Means over {seeds} detector-noise seeds per scene (identity switches summed).", ""] if seeds > 1 else []
     head = ("| scene | noise | configuration | MPJPE mm | PA-MPJPE mm | abs. MPJPE mm | root mm (% depth) | "
             "accel mm/f² | bone mm | height mm | coverage | false tracks | id switches | ms/frame |")  # fmt: skip
     if calib:
         head += " camera given | camera height err % | pitch err ° | focal err % |"
-    lines = [head, "|" + "---|" * (18 if calib else 14)]
+    lines += [head, "|" + "---|" * (18 if calib else 14)]
+
+    def g(r, k, fmt="{:.0f}"):
+        v = r.get(k, float("nan"))
+        return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else fmt.format(v)
+
     for r in rows:
-
-        def g(k, fmt="{:.0f}", r=r):
-            v = r.get(k, float("nan"))
-            return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else fmt.format(v)
-
         cells = ""
         if calib:
-            errors = " | ".join(g(k, "{:+.1f}") for k in ("cam_height_err_pct", "pitch_err_deg", "focal_err_pct"))
+            errors = " | ".join(g(r, k, "{:+.1f}") for k in ("cam_height_err_pct", "pitch_err_deg", "focal_err_pct"))
             cells = f" {r.get('camera', 'full')} | {errors} |"
         lines.append(
-            f"| {r['scene']} ({r['people']}) | {r['noise']} | {r['config']} | {g('mpjpe_mm')} | {g('pa_mpjpe_mm')} | "
-            f"{g('abs_mpjpe_mm')} | "
-            f"{g('root_mm')} ({g('root_pct_depth', '{:.1f}')}%) | {g('accel_mm_per_frame2', '{:.1f}')} | "
-            f"{g('bone_mm')} | {g('height_mm')} | {g('coverage', '{:.1%}')} | {g('false_track_rate', '{:.1%}')} | "
-            f"{r['id_switches']} | {g('ms_per_frame', '{:.1f}')} |" + cells
+            f"| {r['scene']} ({r['people']}) | {r['noise']} | {r['config']} | {g(r, 'mpjpe_mm')} | "
+            f"{g(r, 'pa_mpjpe_mm')} | {g(r, 'abs_mpjpe_mm')} | "
+            f"{g(r, 'root_mm')} ({g(r, 'root_pct_depth', '{:.1f}')}%) | {g(r, 'accel_mm_per_frame2', '{:.1f}')} | "
+            f"{g(r, 'bone_mm')} | {g(r, 'height_mm')} | {g(r, 'coverage', '{:.1%}')} | "
+            f"{g(r, 'false_track_rate', '{:.1%}')} | {r['id_switches']} | {g(r, 'ms_per_frame', '{:.1f}')} |" + cells
+        )
+    lines += ["", "Means over the scenes:", "",
+              "| noise | configuration | camera given | scenes | MPJPE mm | PA-MPJPE mm | root mm | accel mm/f² | "
+              "height mm | coverage | id switches |", "|" + "---|" * 11]  # fmt: skip
+    for s in summary(rows):
+        lines.append(
+            f"| {s['noise']} | {s['config']} | {s['camera']} | {s['scenes']} | {g(s, 'mpjpe_mm', '{:.1f}')} | "
+            f"{g(s, 'pa_mpjpe_mm', '{:.1f}')} | {g(s, 'root_mm')} | {g(s, 'accel_mm_per_frame2', '{:.1f}')} | "
+            f"{g(s, 'height_mm')} | {g(s, 'coverage', '{:.1%}')} | {s['id_switches']} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def main(args) -> int:
+    seeds = getattr(args, "seeds", None)
+    seeds = 1 if seeds is None else seeds
+    if seeds < 1:
+        raise UsageError(f"--seeds {seeds}: must be at least 1")
     shared = Path(args.shared).resolve()
     if not (shared / MOCAP).is_dir():
         raise UsageError(f"{shared / MOCAP}: motion capture not found (pass --shared PATH to the shared/ folder)")
@@ -430,7 +501,7 @@ def main(args) -> int:
         if c not in CAMERA_INFO:
             raise UsageError(f"--camera {c}: unknown (known: {', '.join(CAMERA_INFO)})")
     rows = run_eval(shared, scenes=scenes, noises=noises, configs=configs, frames=frames, progress=not args.quiet,
-                    cameras=cameras, offline=getattr(args, "offline", False))  # fmt: skip
+                    cameras=cameras, offline=getattr(args, "offline", False), seeds=seeds)  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.md").write_text(markdown(rows))
