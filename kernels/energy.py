@@ -20,7 +20,8 @@ Maximising E is minimising the cost F = Σ_k w_k(1 − exp(−r_k²/σ²)) + w_L
 ω_k = w_k/σ²·exp(−r_k²/σ²) and the residual Jacobian J_k, g = ½∇F = Σ_k ω_k J_kᵀ r_k + (prior terms) and the
 Gauss–Newton matrix H = Σ_k ω_k J_kᵀ J_k + diag(prior terms).
 
-σ [px] is per person; w_A·(history present) is ``inputs.smooth_w``; s_d is ``model.dof_smooth``.
+σ [px] is per person; w_A·(history present) is ``inputs.smooth_w``; s_d is ``model.dof_smooth`` (for the segment
+scales times ``inputs.scale_w``, per person: how firmly the person's segment lengths are already known).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import warp as wp
 from .fk import fk_person
 from .jacobian import chain_derivative
 from .projection import keypoint_world, project_jacobian_u, project_jacobian_v, project_point
-from .types import Data, Kinematics, Model, ModelArrays, PersonInputs, SolveParams
+from .types import DOF_SCALE, Data, Kinematics, Model, ModelArrays, PersonInputs, SolveParams
 
 wp.set_module_options({"enable_backward": False})
 
@@ -64,8 +65,11 @@ def dof_terms(theta: float, pred: float, lo: float, hi: float, smooth: float, pr
 def person_dof_terms(p: int, d: int, model: ModelArrays, inputs_in: PersonInputs, dof_in: wp.array2d(dtype=float),
                      w_limit: float, w_pose: float) -> wp.vec3:  # fmt: skip
     """:func:`dof_terms` of DOF d of person p."""
-    return dof_terms(dof_in[p, d], inputs_in.dof_pred[p, d], model.dof_lower[d], model.dof_upper[d],
-                     inputs_in.smooth_w[p] * model.dof_smooth[d], w_pose * model.dof_prior[d], w_limit)  # fmt: skip
+    smooth = inputs_in.smooth_w[p] * model.dof_smooth[d]
+    if model.dof_kind[d] == DOF_SCALE:
+        smooth *= inputs_in.scale_w[p]
+    return dof_terms(dof_in[p, d], inputs_in.dof_pred[p, d], model.dof_lower[d], model.dof_upper[d], smooth,
+                     w_pose * model.dof_prior[d], w_limit)  # fmt: skip
 
 
 @wp.func

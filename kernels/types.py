@@ -90,6 +90,8 @@ class PersonInputs:
     untouched, [P] int. obs_px: observed (undistorted) keypoints [px], [P, K] vec2. obs_w: keypoint confidences,
     0 for missing, [P, K]. sigma: width of the Gaussian fit term [px], [P]. sigma_start: σ at the first solver
     iteration (annealed to ``sigma``) [px], [P]. smooth_w: weight of the smoothness term (0 without history), [P].
+    scale_w: a further factor on the smoothness of the segment-scale DOFs (1: as the others), [P] — the tracker's
+    evidence for the person's segment lengths, which grows as frames accumulate.
     dof_pred: the motion prediction θ̂ of the pose [m, rad], [P, D]. floor: the floor plane in the camera frame,
     (n, c) with n the unit up vector: a point x is n·x + c [m] above the floor; all zero where no floor is known,
     [P] vec4. kp_floor: each contact keypoint's height above the floor when standing [m], [P, K].
@@ -105,6 +107,7 @@ class PersonInputs:
     sigma: wp.array(dtype=float)
     sigma_start: wp.array(dtype=float)
     smooth_w: wp.array(dtype=float)
+    scale_w: wp.array(dtype=float)
     dof_pred: wp.array2d(dtype=float)
     floor: wp.array(dtype=wp.vec4)
     kp_floor: wp.array2d(dtype=float)
@@ -389,6 +392,7 @@ def make_data(model: Model, person_capacity: int, device: wp.context.Devicelike 
     inp.sigma = wp.full(P, 10.0, dtype=wp.float32, device=device)
     inp.sigma_start = wp.full(P, 10.0, dtype=wp.float32, device=device)
     inp.smooth_w = z(P, wp.float32)
+    inp.scale_w = wp.full(P, 1.0, dtype=wp.float32, device=device)
     inp.dof_pred = z((P, D), wp.float32)
     inp.floor = z(P, wp.vec4)
     inp.kp_floor = z((P, K), wp.float32)

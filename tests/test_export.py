@@ -47,7 +47,9 @@ def _world_joints(rec, track):
 def test_export_joints_are_the_tracked_joints(tracked):
     """The exported skeleton has the online pose: the root exactly and every bone's direction, with one set of bone
     lengths per track — the final size and segment scales, which online still settle (the size's median takes the
-    upright frames' ground-plane estimates all along the track), so lengths agree to within a couple of percent."""
+    upright frames' ground-plane estimates all along the track, and the segment lengths are an estimate over the
+    frames as evidence accumulates: 4.5% apart just after the track's first frames, 0.5% at its end), so lengths
+    agree to within 5%, and 1% over the track's last quarter."""
     rec, _ = tracked
     parent = rec.skeleton.joint_parent
     child = np.arange(len(parent))[parent >= 0]
@@ -61,7 +63,8 @@ def test_export_joints_are_the_tracked_joints(tracked):
         la, lb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
         cos = np.sum(a * b, axis=-1) / np.maximum(la * lb, 1e-12)
         assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.1
-        np.testing.assert_allclose(la, lb, rtol=0.02)
+        np.testing.assert_allclose(la, lb, rtol=0.05)
+        np.testing.assert_allclose(la[-len(la) // 4 :], lb[-len(lb) // 4 :], rtol=0.01)  # settled toward the end
 
 
 def test_usd_joint_world_transforms_match_tracked_joints(tracked, tmp_path):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from wtrack import Tracker, TrackerConfig
@@ -33,22 +35,29 @@ def _track(cfg, scene):
 def test_floor_contact_keeps_a_standing_person_on_the_floor_and_in_place():
     """A person standing still, seen with noisy keypoints: with the floor terms the lowest foot stays at the floor
     (within 3 cm of the truth in 80% of frames, against 11% without them; the synthetic person stands 1.7 cm into
-    the floor), and under the undamped (paper's) motion prediction the distance along the viewing ray jitters less
-    (over four noise draws 0.69 times as much on average; one draw alone ranges 0.57-0.86)."""
+    the floor). Under the undamped (paper's) motion prediction, with the segment lengths fixed by their first fits
+    (``segment_memory=0``) the floor terms steady the distance along the viewing ray (over four noise draws 0.69
+    times the jitter without them; one draw alone ranges 0.59-0.88); the segment lengths estimated over the frames
+    steady it as much without the floor (std 49 → 32 mm over the draws), so the floor adds little on top, and with
+    both the depth jitters no more than with the floor alone."""
     scene = make_scene([PersonSpec(1.75, (0.8, 6.0), (0.8, 6.0), motion="stand", facing=-2.0)], 90, layout="body25",
                        noise_px=NOISE_PX, seed=5)  # fmt: skip
     low, _ = _track(TrackerConfig(), scene)
     low_off, _ = _track(TrackerConfig(w_floor=0.0, w_contact=0.0), scene)
     on_floor = np.mean(np.abs(low) < FLOOR_TOL_M)
     assert on_floor >= 0.8 and on_floor > 2 * np.mean(np.abs(low_off) < FLOOR_TOL_M)
-    ratios = []
+    ratios, jitter, fixed_jitter = [], [], []
     for seed in (5, 1, 2, 3):
         scene = make_scene([PersonSpec(1.75, (0.8, 6.0), (0.8, 6.0), motion="stand", facing=-2.0)], 90,
                            layout="body25", noise_px=NOISE_PX, seed=seed)  # fmt: skip
-        _, depth = _track(TrackerConfig(velocity_damping=1.0), scene)
-        _, depth_off = _track(TrackerConfig(velocity_damping=1.0, w_floor=0.0, w_contact=0.0), scene)
+        fixed = TrackerConfig(velocity_damping=1.0, segment_memory=0)
+        _, depth = _track(fixed, scene)
+        _, depth_off = _track(dataclasses.replace(fixed, w_floor=0.0, w_contact=0.0), scene)
         ratios.append(np.std(depth) / np.std(depth_off))
+        fixed_jitter.append(np.std(depth))
+        jitter.append(np.std(_track(TrackerConfig(velocity_damping=1.0), scene)[1]))
     assert np.mean(ratios) < 0.8 and max(ratios) < 1.0, ratios
+    assert np.mean(jitter) <= np.mean(fixed_jitter), (jitter, fixed_jitter)
 
 
 def test_no_foot_sinks_into_the_floor():

@@ -458,3 +458,69 @@ def test_a_person_who_sits_down_at_once_is_sized_from_the_upright_frames():
             states = tr.update(Detections(det.keypoints, det.confidence, det.layout, index=f))
         sizes[on] = states[0].size
     assert sizes[True] == pytest.approx(1.75, rel=0.04) and sizes[False] < 0.9 * 1.75, sizes
+
+
+def test_segment_information_is_what_a_frame_tells_of_each_segment():
+    """The information per frame of each segment scale (the solve's Gauss–Newton matrix at a perfect fit,
+    marginalised over the pose): positive for every scale and nowhere else; the torso and the upper arm, long and
+    seen from every heading, far above the hip width (a short segment whose length trades against a turn of the
+    pelvis); no foot keypoints, no foot information; a tighter σ tells more (about σ⁻², less the priors' share)."""
+    from wtrack.model import segment_information
+
+    tr = Tracker(default_camera(), TrackerConfig(), layout="body25", device="cpu")
+    scale = tr._scale_dofs
+
+    def info(layout="body25", sigma_fraction=0.1):
+        t = tr if layout == "body25" else Tracker(default_camera(), TrackerConfig(), layout=layout, device="cpu")
+        out = segment_information(t.model, t.skeleton, layout, t.params, sigma_fraction, "cpu")
+        return {n[6:]: out[i] for i, n in enumerate(t.skeleton.dof_names) if n.startswith("scale.")}, out
+
+    body, raw = info()
+    assert np.all(raw[~scale] == 0) and np.all(raw[scale] > 0)
+    assert body["torso"] > 10 * body["hips"] and body["upper_arm"] > 10 * body["hips"]
+    assert info("coco17")[0]["foot"] < 0.01 < body["foot"]
+    tight = info(sigma_fraction=0.05)[0]
+    assert all(2.0 < tight[k] / body[k] <= 4.0 for k in body), (tight, body)
+
+
+def _proportion_run(config: TrackerConfig, scene) -> tuple[dict[str, float], Tracker]:
+    tracker = Tracker(scene.camera, config, layout=scene.layout)
+    for det in scene.frames:
+        states = tracker.update(det)
+    names = tracker.skeleton.dof_names
+    return {n: float(states[0].dof[names.index(n)]) for n in names if n.startswith("scale.")}, tracker
+
+
+def test_narrow_shoulders_are_learnt_over_the_frames_that_show_them():
+    """A walker coming toward the camera whose shoulder joints are 0.65 of the table's apart (as the Bandai and
+    CMU salsa rigs) and whose shanks are 12% long: the segment lengths, estimated over the frames as evidence
+    accumulates (``segment_memory``), come within 0.08 of the truth; with the fixed smoothness the shoulders stay
+    near the first frames' fit, twisted in depth instead."""
+    from wtrack.tracker import SEGMENT_WARMUP_FRAMES
+
+    truth = {"scale.shoulders": -0.35, "scale.shank": 0.12}
+    scene = make_scene([PersonSpec(1.70, (0.6, 9.0), (-0.6, 3.5), motion="walk", proportions=truth)], 150,
+                       noise_px=2.0, seed=1)  # fmt: skip
+    learnt, tracker = _proportion_run(TrackerConfig(), scene)
+    fixed, _ = _proportion_run(TrackerConfig(segment_memory=0), scene)
+    assert abs(learnt["scale.shoulders"] - truth["scale.shoulders"]) < 0.08, learnt
+    assert abs(learnt["scale.shank"] - truth["scale.shank"]) < 0.08, learnt
+    assert fixed["scale.shoulders"] - truth["scale.shoulders"] > 0.15, fixed
+    # A walk is a typical pose: every fit counts once the track's first SEGMENT_WARMUP_FRAMES have settled it.
+    assert tracker.slots.seg_frames[tracker.slots.live()[0]] >= 150 - SEGMENT_WARMUP_FRAMES - 5
+
+
+def test_atypical_poses_hold_the_segment_lengths():
+    """Fits whose pose the learned prior finds atypical (here: every pose, with the gate at zero) add no evidence
+    and hold the segment lengths where the first fit put them."""
+    truth = {"scale.shoulders": -0.35}
+    scene = make_scene([PersonSpec(1.70, (0.6, 9.0), (-0.6, 3.5), motion="walk", proportions=truth)], 60,
+                       noise_px=2.0, seed=1)  # fmt: skip
+    tracker = Tracker(scene.camera, TrackerConfig(segment_pose_gate=1e-9), layout=scene.layout)
+    first = None
+    for det in scene.frames:
+        states = tracker.update(det)
+        if states and first is None:
+            first = states[0].dof[tracker._scale_dofs].copy()
+    assert tracker.slots.seg_frames[tracker.slots.live()[0]] == 0
+    assert np.abs(states[0].dof[tracker._scale_dofs] - first).max() < 0.01

@@ -57,7 +57,22 @@ class TrackerConfig:
     0.003 a track's scales were fixed by its first few fits (a walker entering through the image's edge kept a
     shank 14% short) and barely moved after; on wtrack eval 0.003 / 0.01 / 0.03 give MPJPE 65 / 64 / 64 (low noise),
     73 / 72 / 75 mm (realistic; root error 111 / 111 / 135) and 90 / 89 / – (heavy), heights 40 / 35 / 31 mm
-    (low) and 48 / 46 / – (heavy)."""
+    (low) and 48 / 46 / – (heavy). Used where ``segment_memory`` is 0."""
+    segment_memory: int = 300
+    """At most this many frames of evidence in a track's estimate of its segment lengths (0: the fixed smoothness of
+    ``smooth_scale_step`` instead). Each fit refines the lengths as a recursive least-squares (Kalman) update: the
+    smoothness toward the estimate so far weighs as much as the information of the frames it rests on
+    (:func:`wtrack.model.segment_information` per frame, ``segment_prior_frames`` more, at most this many), so a
+    track's first frames count fully and later ones less — where the fixed smoothness kept a track's first fit for
+    good (a 0.20 m shoulder width fitted as the table's 0.33 m, turned in depth). The cap lets an estimate follow
+    a person seen better later."""
+    segment_prior_frames: float = 10.0
+    """The anthropometric table's weight in a track's estimate of its segment lengths, in frames of evidence."""
+    segment_pose_gate: float = 60.0
+    """Only fits whose pose the learned prior finds typical (its energy, −2 log-likelihood up to a constant, below
+    this; standing and walking poses score 20-40) refine the segment lengths; in other poses (a squat, a kick,
+    a dance figure) the lengths are held, as there the scales would absorb what the prior resists in the pose.
+    Without a learned prior every fit counts."""
     velocity_damping: float = 0.8
     """Fraction of the last frame's velocity carried into the prediction θ̂ (1 = the paper's constant velocity).
     Chosen on wtrack eval's nine scenes: 0.8 gives 98.6 mm MPJPE against 101.7 at 1.0 (0.65: 97.9) with the same
@@ -218,6 +233,9 @@ class TrackerConfig:
             "fps": math.isfinite(self.fps) and self.fps > 0,
             "w_pose": self.w_pose is None or self.w_pose >= 0,
             "w_prior": self.w_prior >= 0,
+            "segment_memory": self.segment_memory >= 0,
+            "segment_prior_frames": math.isfinite(self.segment_prior_frames) and self.segment_prior_frames > 0,
+            "segment_pose_gate": self.segment_pose_gate > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -123,3 +123,66 @@ def person_offsets(skeleton: Skeleton, layout: str, size: float | np.ndarray) ->
     """Personalised bone offsets [m] ([..., J, 3]) and keypoint offsets [m] ([..., K, 3]) for object size(s) [m]."""
     sites = skeleton.layout_sites(layout)
     return skeleton.bone_offsets(size), skeleton.site_offsets(size)[..., sites, :]
+
+
+SEGMENT_VIEWS = 8
+"""Headings (evenly spaced) from which :func:`segment_information` sees the rest pose."""
+
+
+def segment_information(model: Model, skeleton: Skeleton, layout: str, params, sigma_fraction: float,
+                        device: wp.context.Devicelike = None) -> np.ndarray:  # fmt: skip
+    """The information one frame's keypoints carry about each segment scale, [D] (1/scale²; 0 for the other DOFs).
+
+    It is the Fisher information of the fit term at a perfect fit — the Gauss–Newton matrix of the solve
+    (:func:`wtrack.kernels.linearize`) — marginalised over every other DOF (a Schur complement, so a segment whose
+    length trades against a turn of the body in depth counts for little), with the pose priors in and the segment
+    scales' own table prior out, averaged over the rest pose seen from ``SEGMENT_VIEWS`` headings at 4 m with
+    σ = ``sigma_fraction`` × the person's projected extent (as the tracker sets it; the result does not depend on
+    the distance or the focal length). For human26 seen through BODY_25 it is about 20 for the torso, 1.5 for the
+    shoulder width and 0.2 for the hip width per frame: what the tracker needs to weigh a person's frames as evidence
+    for their segment lengths (``TrackerConfig.segment_memory``).
+    """
+    from .kernels import forward_kinematics, linearize, make_data, make_scratch, project_keypoints
+
+    scale = skeleton.dof_kind == DofKind.SCALE
+    out = np.zeros(skeleton.dof_count)
+    if not scale.any():
+        return out
+    V, D = SEGMENT_VIEWS, skeleton.dof_count
+    data = make_data(model, V, device)
+    inp = data.inputs
+    bones, kps = person_offsets(skeleton, layout, skeleton.size_default)
+    inp.bone_offset.assign(np.tile(bones, (V, 1, 1)).astype(np.float32))
+    inp.kp_offset.assign(np.tile(kps, (V, 1, 1)).astype(np.float32))
+    # Body up (+y) to camera up (−y), facing the camera (body forward +z to camera −z): half a turn about x.
+    inp.root_base.assign(np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (V, 1)))
+    inp.camera.assign(np.tile(np.array([1000.0, 1000.0, 640.0, 360.0], np.float32), (V, 1)))
+    inp.active.fill_(1)
+    dof = np.zeros((V, D), np.float32)
+    dof[:, 2] = 4.0  # metres ahead of the camera
+    heading = np.flatnonzero((skeleton.dof_joint == 0) & (skeleton.dof_kind == DofKind.ROTATION))[0]
+    dof[:, heading] = np.arange(V) * (2.0 * np.pi / V)
+    data.dof.assign(dof)
+    forward_kinematics(model, data)
+    project_keypoints(model, data)
+    px = data.kp_px.numpy()
+    inp.obs_px.assign(px)
+    inp.obs_w.fill_(1.0)
+    sigma = (sigma_fraction * np.max(px.max(1) - px.min(1), axis=1)).astype(np.float32)
+    inp.sigma.assign(sigma)
+    inp.sigma_start.assign(sigma)
+    inp.dof_pred.assign(dof)
+    scratch = make_scratch(model, V, device, "thread")
+    linearize(model, data, params, scratch)
+    H = scratch.arrays.hess.numpy()[:, :D, :D].astype(np.float64)
+    H = np.tril(H) + np.swapaxes(np.tril(H, -1), 1, 2)  # the thread solver fills the lower triangle
+    s, o = np.flatnonzero(scale), np.flatnonzero(~scale)
+    table = model.arrays.dof_prior.numpy()[s]  # the table prior's own curvature is not the data's
+    info = []
+    for h in H:
+        hss = h[np.ix_(s, s)] - np.diag(table)
+        hos = h[np.ix_(o, s)]
+        hoo = h[np.ix_(o, o)] + 1e-9 * np.eye(len(o))
+        info.append(np.diag(hss - hos.T @ np.linalg.solve(hoo, hos)))
+    out[s] = np.maximum(np.mean(info, axis=0), 1e-3)
+    return out

@@ -172,8 +172,14 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             if o is not None:
                 obs[first[i] + j], w[first[i] + j], sigma[first[i] + j] = o
         observed = w[sl].sum(1) > 0
-        # One set of segment lengths per person: the median of its online estimates over its matched frames.
-        theta[sl, scale] = np.median(theta[sl][observed][:, scale], axis=0)
+        # One set of segment lengths per person: where the tracker estimates them over the frames as evidence grows
+        # (TrackerConfig.segment_memory), its last one, which rests on the most frames (wtrack eval, three noise
+        # seeds: MPJPE 58.6 / 66.0 → 58.3 / 65.9 mm at low / realistic noise against the median, heights 42 → 38 /
+        # 41 mm); else the median of its online estimates over its matched frames.
+        if tracker._segment_info is not None:
+            theta[sl, scale] = theta[sl][observed][-1, scale]
+        else:
+            theta[sl, scale] = np.median(theta[sl][observed][:, scale], axis=0)
         bone[sl], kpoff[sl], kp_floor[sl], base[sl] = g.bone, g.kpoff, g.kp_floor, g.base
     # The solves run over at most ``chunk`` slots at a time: memory stays bounded however long the recording.
     C = int(min(N, max(1, s.chunk)))
@@ -181,6 +187,10 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
     inp = data.inputs
     inp.camera.assign(np.tile(cam.intrinsics.astype(np.float32), (C, 1)))
     inp.floor.assign(np.tile(tracker._floor_plane(), (C, 1)).astype(np.float32))
+    if tracker._segment_info is not None:  # the scales' smoothness is per frame of evidence: hold them firmly
+        from .tracker import HELD_FRAMES
+
+        inp.scale_w.fill_(HELD_FRAMES)
     params = replace(tracker.params, iterations=s.iterations)
     scratch = make_scratch(model, C, tracker.device, choose_implementation(model, tracker.device, params))
     per_slot = ((inp.bone_offset, bone), (inp.kp_offset, kpoff), (inp.root_base, base), (inp.kp_floor, kp_floor),

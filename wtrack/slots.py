@@ -49,6 +49,8 @@ class Slots:
             [capacity, D] (see :mod:`wtrack.smoothing`).
         out_id, out_frame: the track id and the frame the output filter's state belongs to (it restarts where
             either differs: a new track in the slot, a gap), int64.
+        seg_frames: frames of evidence in the track's estimate of its segment lengths (fits whose pose counted).
+        seg_typical: the track's last fit had a pose typical enough to refine its segment lengths, bool.
         out_noise: the track's running keypoint noise (median reprojection error over the person's projected size),
             which sets how strongly the output filter smooths.
     """
@@ -81,6 +83,8 @@ class Slots:
     out_id: np.ndarray
     out_frame: np.ndarray
     out_noise: np.ndarray
+    seg_frames: np.ndarray
+    seg_typical: np.ndarray
 
     @classmethod
     def empty(cls, capacity: int, dof_count: int, joint_count: int, keypoint_count: int) -> Slots:
@@ -115,6 +119,8 @@ class Slots:
             out_id=np.full(n, -1, dtype=np.int64),
             out_frame=np.full(n, -2, dtype=np.int64),
             out_noise=np.zeros(n),
+            seg_frames=np.zeros(n),
+            seg_typical=np.ones(n, dtype=bool),
         )
 
     @property

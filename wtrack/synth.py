@@ -35,6 +35,8 @@ class PersonSpec:
             or thighs level as on a chair; not upright).
         facing: heading [rad] for ``stand``/``wave`` (0 = +x); walkers face their direction of travel.
         phase: gait phase offset [rad].
+        proportions: the person's segment scales (skeleton DOF name, such as ``"scale.shoulders"``, → value: the
+            segment's length is the table's × (1 + value)); the table's where absent.
     """
 
     size: float
@@ -45,6 +47,7 @@ class PersonSpec:
     motion: str = "walk"
     facing: float = 0.0
     phase: float = 0.0
+    proportions: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -182,6 +185,8 @@ def make_scene(
             heading = np.arctan2(vel[1], vel[0]) if spec.motion == "walk" and speed > 1e-6 else spec.facing
             t = (f - spec.first) / fps
             dof = pose_dofs(skel, spec.motion, t, spec.phase, speed)
+            for name, value in spec.proportions.items():
+                dof[skel.dof_names.index(name)] = value
             fwd = np.array([np.cos(heading), np.sin(heading), 0.0])
             up = np.array([0.0, 0.0, 1.0])
             left = np.cross(up, fwd)

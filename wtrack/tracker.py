@@ -38,7 +38,7 @@ from .camera import Camera
 from .config import TrackerConfig
 from .kernels import Data, DofKind, SolveParams, make_data
 from .launch import Launcher, Transfer
-from .model import contact_keypoints, model_for_config, person_offsets
+from .model import config_prior, contact_keypoints, model_for_config, person_offsets, segment_information
 from .placement import facing_bases, root_from_torso
 from .roles import LayoutRoles, group_mean
 from .sizing import size_from_ground
@@ -159,6 +159,13 @@ LOCK_FRAMES = 2
 """Consecutive locked frames before a recovery solve is tried (a one-frame limb swap is not followed)."""
 RECOVERY_ANNEAL = 3.0
 """A recovery solve starts with σ this many times wider, narrowing over the first half of the iterations."""
+SEGMENT_WARMUP_FRAMES = 15
+"""A track's first fits hold its segment lengths: started from the rest pose with σ annealed they are its least
+settled, and as the first evidence they would weigh the most (wtrack eval's zero-noise squat: 114 → 58 mm; over
+three noise seeds at low and realistic noise the mean moved by < 0.4 mm)."""
+HELD_FRAMES = 1.0e4
+"""Frames of evidence that stand for "held" (``TrackerConfig.segment_pose_gate``): a track whose last fit had an
+atypical pose keeps its segment lengths as if they rested on this many frames."""
 
 UPRIGHT_FRACTION = 0.95
 """A fit whose top joint stands this fraction of its rest height above its lowest joint counts as upright."""
@@ -292,13 +299,41 @@ class Tracker:
             trunk = np.array([n.startswith("spine") for n in self.skeleton.dof_names])
             self._recovery_start = (bent, np.flatnonzero((bent != 0) & ~trunk))
         self._scale_dofs = self.skeleton.dof_kind == DofKind.SCALE
+        # Segment lengths as a recursive least-squares estimate (TrackerConfig.segment_memory): the scales'
+        # smoothness weight per frame of evidence is the information a frame carries about them.
+        self._segment_info = None
+        self._segment_prior = None
+        info = None
+        if c.segment_memory > 0 and c.adapt_segments and c.w_smooth > 0 and self._scale_dofs.any():
+            try:
+                with np.errstate(all="ignore"):
+                    info = segment_information(self.model, self.skeleton, layout, self.params, c.sigma_fraction,
+                                               self.device)  # fmt: skip
+            except np.linalg.LinAlgError:
+                info = None
+            if info is not None and not (np.all(np.isfinite(info)) and np.all(info < 1e12)):
+                info = None  # a degenerate skeleton (absurd lengths) keeps the fixed smoothness
+        if info is not None:
+            smooth = self.model.arrays.dof_smooth.numpy()
+            smooth[self._scale_dofs] = info[self._scale_dofs] / c.w_smooth
+            self.model.arrays.dof_smooth.assign(smooth)
+            self._segment_info = info[self._scale_dofs]
+            self._segment_table = self.model.arrays.dof_prior.numpy()[self._scale_dofs].astype(np.float64)
+            prior = config_prior(self.skeleton, c)
+            if prior is not None:
+                self._segment_prior = (prior, prior.dof_indices(self.skeleton.dof_names))
         self._filter = None
         if c.output_filter:
             self._filter = OneEuro(c.filter_cutoff, c.filter_beta, c.fps)
         # The root's translation is reported as fitted: it jitters little (floor contact and smoothness hold it: 14
         # mm/frame² acceleration error on wtrack eval at realistic noise, against 47 for the joints) and filtering it
         # lagged walkers by 4 mm.
-        self._filtered_dofs = np.flatnonzero(self.skeleton.dof_kind != DofKind.TRANSLATION)
+        # The segment scales too where they are estimated over the frames (segment_memory): that estimate is a
+        # filter already, and the output filter's lag on it would report (and export) other lengths than the fit's.
+        as_fitted = self.skeleton.dof_kind == DofKind.TRANSLATION
+        if self._segment_info is not None:
+            as_fitted |= self._scale_dofs
+        self._filtered_dofs = np.flatnonzero(~as_fitted)
         rest = self.skeleton.rest_joint_positions(1.0)[:, 1]
         self._upright_extent = (int(np.argmax(rest)), float(rest.max() - rest.min()))  # top joint, its rest height
         self.transfer = Transfer()
@@ -477,6 +512,9 @@ class Tracker:
         if len(rec):  # a recovery solve starts elsewhere but is measured against its track's own prediction
             toward[rec[:, 1]] = frame.pred[rec[:, 0]]
         inp, put = self.data.inputs, self.transfer.put
+        evidence = self._segment_evidence(toward)
+        if evidence is not None:
+            put(inp.scale_w, evidence.astype(np.float32))
         for arr, host in ((inp.obs_px, frame.obs), (inp.obs_w, frame.w), (inp.sigma, sigma),
                           (inp.sigma_start, sigma_start), (inp.smooth_w, smooth), (self.data.dof, start),
                           (inp.dof_pred, toward)):  # fmt: skip
@@ -535,6 +573,7 @@ class Tracker:
             sl.hist2[back] = sl.hist1[back]
             sl.locked[back] = 0
             self.recoveries += len(back)
+        self._count_segment_evidence(np.nonzero(solve)[0])
         sl.hist_n = np.where(solve, sl.hist_n + 1, sl.hist_n)
         sl.time_since_update = np.where(solve, 0, np.where(lost, sl.time_since_update + 1, sl.time_since_update))
         sl.age = np.where(sl.id >= 0, sl.age + 1, sl.age)
@@ -721,6 +760,38 @@ class Tracker:
             app = np.nan_to_num(det.appearance[src], nan=0.0)
         occluder = occluders(lo[keep], hi[keep], vis[keep].sum(1))
         return Candidates(px[keep], conf[keep], vis_w[keep], score[keep], extent[keep], src, sizes, app, occluder)
+
+    def _segment_evidence(self, toward: np.ndarray) -> np.ndarray | None:
+        """Per slot, the frames of evidence behind its segment lengths (the kernels' ``scale_w``: the scales'
+        smoothness is that many frames' information), ``segment_prior_frames`` more, at most ``segment_memory``;
+        ``HELD_FRAMES`` where the last fit's pose was atypical. Shifts the scales' targets in ``toward`` so that
+        the table's prior, which the solve adds every frame, counts once (it is in the evidence already): with
+        precision P toward target μ' and the table's π toward 0, the optimum without data is Pμ'/(P + π) = μ for
+        μ' = μ(P + π)/P. None where segment lengths are not estimated so."""
+        if self._segment_info is None:
+            return None
+        cfg, sl = self.config, self.slots
+        n = np.minimum(sl.seg_frames + cfg.segment_prior_frames, cfg.segment_memory)
+        n = np.where(sl.seg_typical, n, HELD_FRAMES)
+        precision = n[:, None] * self._segment_info[None]
+        scale = self._scale_dofs
+        toward[:, scale] *= (precision + self._segment_table[None]) / precision
+        return n
+
+    def _count_segment_evidence(self, rows: np.ndarray) -> None:
+        """After a solve: the fits of ``rows`` past their track's first ``SEGMENT_WARMUP_FRAMES`` whose pose the
+        learned prior finds typical (energy below ``segment_pose_gate``) add a frame of evidence to their segment
+        lengths; the others hold them next frame."""
+        if self._segment_info is None or not len(rows):
+            return
+        sl = self.slots
+        typical = np.ones(len(rows), dtype=bool)
+        if self._segment_prior is not None:
+            prior, idx = self._segment_prior
+            typical = prior.energy(sl.hist1[rows][:, idx])[0] < self.config.segment_pose_gate
+        typical &= sl.hist_n[rows] >= SEGMENT_WARMUP_FRAMES
+        sl.seg_typical[rows] = typical
+        sl.seg_frames[rows[typical]] += 1.0
 
     def _predict(self) -> np.ndarray:
         """Constant-velocity prediction of every slot's pose, [capacity, D]; a lost track's velocity decays."""
@@ -1053,6 +1124,7 @@ class Tracker:
         s, h = rows[:, 0], free[: len(rows)]
         self._copy_geometry(h, s)
         sl.hist_n[h] = sl.hist_n[s]
+        sl.seg_frames[h], sl.seg_typical[h] = sl.seg_frames[s], sl.seg_typical[s]
         sl.hist1[h] = pred[s]  # the start (plan measures its smoothness against pred[s] itself)
         if self._recovery_start is not None:
             pose, dofs = self._recovery_start
@@ -1131,6 +1203,7 @@ class Tracker:
                 self._ids_issued += 1
             sl.tentative[s] = tentative
             sl.age[s] = sl.time_since_update[s] = sl.hist_n[s] = sl.size_from[s] = 0
+            sl.seg_frames[s], sl.seg_typical[s] = 0.0, True
             sl.hits[s] = sl.overlap[s] = sl.app_n[s] = sl.locked[s] = 0
             if int(sl.id[s]) in known:  # a stature the user gave for this id: kept (see _keep_known_heights)
                 size[i], fixed[i] = known[int(sl.id[s])], True
