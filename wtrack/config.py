@@ -64,8 +64,8 @@ class TrackerConfig:
     smoothness toward the estimate so far weighs as much as the information of the frames it rests on
     (:func:`wtrack.model.segment_information` per frame, ``segment_prior_frames`` more, at most this many), so a
     track's first frames count fully and later ones less — where the fixed smoothness kept a track's first fit for
-    good (a 0.20 m shoulder width fitted as the table's 0.33 m, turned in depth). The cap lets an estimate follow
-    a person seen better later."""
+    good (a 0.20 m shoulder width fitted as the table's 0.33 m, turned in depth). A track's first 15 fits hold the
+    lengths (they are its least settled). The cap lets an estimate follow a person seen better later."""
     segment_prior_frames: float = 10.0
     """The anthropometric table's weight in a track's estimate of its segment lengths, in frames of evidence."""
     segment_pose_gate: float = 60.0
