@@ -465,14 +465,15 @@ def test_segment_information_is_what_a_frame_tells_of_each_segment():
     marginalised over the pose): positive for every scale and nowhere else; the torso and the upper arm, long and
     seen from every heading, far above the hip width (a short segment whose length trades against a turn of the
     pelvis); no foot keypoints, no foot information; a tighter σ tells more (about σ⁻², less the priors' share)."""
-    from wtrack.model import segment_information
+    from wtrack.model import config_stature_prior, segment_information
 
     tr = Tracker(default_camera(), TrackerConfig(), layout="body25", device="cpu")
     scale = tr._scale_dofs
 
     def info(layout="body25", sigma_fraction=0.1):
         t = tr if layout == "body25" else Tracker(default_camera(), TrackerConfig(), layout=layout, device="cpu")
-        out = segment_information(t.model, t.skeleton, layout, t.params, sigma_fraction, "cpu")
+        out = segment_information(t.model, t.skeleton, layout, t.params, sigma_fraction, "cpu",
+                                  config_stature_prior(t.config))  # fmt: skip
         return {n[6:]: out[i] for i, n in enumerate(t.skeleton.dof_names) if n.startswith("scale.")}, out
 
     body, raw = info()
@@ -524,3 +525,25 @@ def test_atypical_poses_hold_the_segment_lengths():
             first = states[0].dof[tracker._scale_dofs].copy()
     assert tracker.slots.seg_frames[tracker.slots.live()[0]] == 0
     assert np.abs(states[0].dof[tracker._scale_dofs] - first).max() < 0.01
+
+
+def test_the_stature_prior_keeps_the_segment_scales_from_growing_the_person():
+    """One camera cannot check a person's stature against their limbs; the size carries it. Fitted freely the
+    segment scales of a walker with the table's proportions grew the exported stature by 2% (noise lengthens short
+    projected segments); ``stature_prior`` halves that, and the model holds its block (g·gᵀ on the scales)."""
+    scene = make_scene([PersonSpec(1.70, (0.6, 9.0), (-0.6, 3.5), motion="walk")], 150, noise_px=4.0, seed=1)
+
+    def grown(weight: float) -> float:
+        tracker = Tracker(scene.camera, TrackerConfig(stature_prior=weight), layout=scene.layout)
+        for det in scene.frames:
+            states = tracker.update(det)
+        g = tracker.skeleton._stature_gradient
+        return float(g @ states[0].dof[tracker._scale_dofs]), tracker
+
+    free, _ = grown(0.0)
+    held, tracker = grown(10.0)
+    assert free > 0.03 and held < 0.7 * free, (free, held)
+    prec = tracker.model.arrays.prior_prec.numpy()
+    scale = np.flatnonzero(tracker._scale_dofs)
+    g = tracker.skeleton._stature_gradient
+    np.testing.assert_allclose(prec[0][np.ix_(scale, scale)], 10.0 * np.outer(g, g), rtol=1e-5, atol=1e-6)

@@ -68,6 +68,11 @@ class TrackerConfig:
     lengths (they are its least settled). The cap lets an estimate follow a person seen better later."""
     segment_prior_frames: float = 10.0
     """The anthropometric table's weight in a track's estimate of its segment lengths, in frames of evidence."""
+    stature_prior: float = 10.0
+    """Weight of a prior holding the segment scales' change of the stature at zero (per unit of that relative change,
+    squared; folded into the learned prior, so none without one; only with ``segment_memory``): the stature is
+    the size's — from the ground plane, the caller or the population — which one camera cannot check against the
+    limbs. Fitted freely, the scales grew it by 2-5% and the person was placed that much further away."""
     segment_pose_gate: float = 60.0
     """Only fits whose pose the learned prior finds typical (its energy, −2 log-likelihood up to a constant, below
     this; standing and walking poses score 20-40) refine the segment lengths; in other poses (a squat, a kick,
@@ -236,6 +241,7 @@ class TrackerConfig:
             "segment_memory": self.segment_memory >= 0,
             "segment_prior_frames": math.isfinite(self.segment_prior_frames) and self.segment_prior_frames > 0,
             "segment_pose_gate": self.segment_pose_gate > 0,
+            "stature_prior": math.isfinite(self.stature_prior) and self.stature_prior >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -24,6 +24,7 @@ def build_model(
     adapt_segments: bool = True,
     pose_prior: PosePrior | None = None,
     w_prior: float = 1.0,
+    stature_prior: float = 0.0,
     device: wp.context.Devicelike = None,
 ) -> Model:
     """The kernel Model of ``skeleton`` observed through keypoint ``layout``.
@@ -37,6 +38,9 @@ def build_model(
         pose_prior: a learned prior (:mod:`wtrack.prior`); it replaces the pull toward the rest pose on the DOFs it
             covers (the others keep ``w_pose``).
         w_prior: weight of the learned prior's energy (folded into its precisions and constants).
+        stature_prior: weight of (g·s)², the segment scales' relative change of the stature (g: its gradient), folded
+            into every component of the learned prior (the scales join its DOFs with that one block; none without a
+            learned prior).
     The pose-prior weights are folded into ``dof_prior`` (run the solver with ``SolveParams.w_pose = 1``).
     """
     sites = skeleton.layout_sites(layout)
@@ -49,8 +53,23 @@ def build_model(
         order = np.argsort(idx)  # the kernels walk the covered DOFs in ascending order
         idx = idx[order]
         prior[idx] = 0.0
-        learned = (idx, pose_prior.means[:, order], w_prior * pose_prior.precisions[:, order[:, None], order[None, :]],
-                   w_prior * pose_prior.constants)  # fmt: skip
+        means, prec = pose_prior.means[:, order], w_prior * pose_prior.precisions[:, order[:, None], order[None, :]]
+        if stature_prior > 0 and scale.any():
+            # The scales join the covered DOFs with the one block stature_prior·g·gᵀ (mean 0) in every component: a
+            # dense term the kernels' Gauss–Newton step already handles, equal for all components, so that the
+            # best component is the pose's alone. Their table prior (dof_prior) stays.
+            extra = np.flatnonzero(scale)
+            n, m = len(idx), len(extra)
+            g = skeleton._stature_gradient
+            block = np.zeros((len(means), n + m, n + m))
+            block[:, :n, :n] = prec
+            block[:, n:, n:] = stature_prior * np.outer(g, g)
+            both = np.concatenate([idx, extra])
+            order = np.argsort(both)
+            idx = both[order]
+            means = np.concatenate([means, np.zeros((len(means), m))], axis=1)[:, order]
+            prec = block[:, order[:, None], order[None, :]]
+        learned = (idx, means, prec, w_prior * pose_prior.constants)
     lower = np.where(scale & (not adapt_segments), 0.0, skeleton.dof_lower)
     upper = np.where(scale & (not adapt_segments), 0.0, skeleton.dof_upper)
     return make_model(
@@ -83,7 +102,14 @@ def model_for_config(skeleton: Skeleton, layout: str, config, device: wp.context
     return build_model(skeleton, layout, smooth_translation_scale=c.smooth_translation_scale,
                        smooth_scale_step=c.smooth_scale_step, w_pose=c.w_pose, scale_prior_sd=c.scale_prior_sd,
                        adapt_segments=c.adapt_segments, pose_prior=config_prior(skeleton, c), w_prior=c.w_prior,
-                       device=device)  # fmt: skip
+                       stature_prior=config_stature_prior(c), device=device)  # fmt: skip
+
+
+def config_stature_prior(config) -> float:
+    """The stature prior's weight a config gives the model: ``stature_prior`` where the segment lengths are estimated
+    over the frames (``segment_memory``), else 0 (the fixed scales do not need it)."""
+    c = config
+    return float(c.stature_prior) if (c.adapt_segments and c.segment_memory > 0) else 0.0
 
 
 def config_prior(skeleton: Skeleton, config) -> PosePrior | None:
@@ -130,7 +156,7 @@ SEGMENT_VIEWS = 8
 
 
 def segment_information(model: Model, skeleton: Skeleton, layout: str, params, sigma_fraction: float,
-                        device: wp.context.Devicelike = None) -> np.ndarray:  # fmt: skip
+                        device: wp.context.Devicelike = None, stature_prior: float = 0.0) -> np.ndarray:  # fmt: skip
     """The information one frame's keypoints carry about each segment scale, [D] (1/scale²; 0 for the other DOFs).
 
     It is the Fisher information of the fit term at a perfect fit — the Gauss–Newton matrix of the solve
@@ -177,10 +203,13 @@ def segment_information(model: Model, skeleton: Skeleton, layout: str, params, s
     H = scratch.arrays.hess.numpy()[:, :D, :D].astype(np.float64)
     H = np.tril(H) + np.swapaxes(np.tril(H, -1), 1, 2)  # the thread solver fills the lower triangle
     s, o = np.flatnonzero(scale), np.flatnonzero(~scale)
-    table = model.arrays.dof_prior.numpy()[s]  # the table prior's own curvature is not the data's
+    # The scales' own priors' curvature is not the data's.
+    own = np.diag(model.arrays.dof_prior.numpy()[s])
+    if stature_prior > 0:
+        own = own + stature_prior * np.outer(skeleton._stature_gradient, skeleton._stature_gradient)
     info = []
     for h in H:
-        hss = h[np.ix_(s, s)] - np.diag(table)
+        hss = h[np.ix_(s, s)] - own
         hos = h[np.ix_(o, s)]
         hoo = h[np.ix_(o, o)] + 1e-9 * np.eye(len(o))
         info.append(np.diag(hss - hos.T @ np.linalg.solve(hoo, hos)))

@@ -38,7 +38,14 @@ from .camera import Camera
 from .config import TrackerConfig
 from .kernels import Data, DofKind, SolveParams, make_data
 from .launch import Launcher, Transfer
-from .model import config_prior, contact_keypoints, model_for_config, person_offsets, segment_information
+from .model import (
+    config_prior,
+    config_stature_prior,
+    contact_keypoints,
+    model_for_config,
+    person_offsets,
+    segment_information,
+)
 from .placement import facing_bases, root_from_torso
 from .roles import LayoutRoles, group_mean
 from .sizing import size_from_ground
@@ -307,8 +314,9 @@ class Tracker:
         if c.segment_memory > 0 and c.adapt_segments and c.w_smooth > 0 and self._scale_dofs.any():
             try:
                 with np.errstate(all="ignore"):
+                    stature = config_stature_prior(c) if config_prior(self.skeleton, c) is not None else 0.0
                     info = segment_information(self.model, self.skeleton, layout, self.params, c.sigma_fraction,
-                                               self.device)  # fmt: skip
+                                               self.device, stature)  # fmt: skip
             except np.linalg.LinAlgError:
                 info = None
             if info is not None and not (np.all(np.isfinite(info)) and np.all(info < 1e12)):
