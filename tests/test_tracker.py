@@ -473,7 +473,7 @@ def test_segment_information_is_what_a_frame_tells_of_each_segment():
     def info(layout="body25", sigma_fraction=0.1):
         t = tr if layout == "body25" else Tracker(default_camera(), TrackerConfig(), layout=layout, device="cpu")
         out = segment_information(t.model, t.skeleton, layout, t.params, sigma_fraction, "cpu",
-                                  config_stature_prior(t.config))  # fmt: skip
+                                  config_stature_prior(t.skeleton, t.config))  # fmt: skip
         return {n[6:]: out[i] for i, n in enumerate(t.skeleton.dof_names) if n.startswith("scale.")}, out
 
     body, raw = info()
@@ -537,7 +537,7 @@ def test_the_stature_prior_keeps_the_segment_scales_from_growing_the_person():
         tracker = Tracker(scene.camera, TrackerConfig(stature_prior=weight), layout=scene.layout)
         for det in scene.frames:
             states = tracker.update(det)
-        g = tracker.skeleton._stature_gradient
+        g = tracker.skeleton.stature_gradient
         return float(g @ states[0].dof[tracker._scale_dofs]), tracker
 
     free, _ = grown(0.0)
@@ -545,5 +545,5 @@ def test_the_stature_prior_keeps_the_segment_scales_from_growing_the_person():
     assert free > 0.03 and held < 0.7 * free, (free, held)
     prec = tracker.model.arrays.prior_prec.numpy()
     scale = np.flatnonzero(tracker._scale_dofs)
-    g = tracker.skeleton._stature_gradient
+    g = tracker.skeleton.stature_gradient
     np.testing.assert_allclose(prec[0][np.ix_(scale, scale)], 10.0 * np.outer(g, g), rtol=1e-5, atol=1e-6)

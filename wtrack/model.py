@@ -60,7 +60,7 @@ def build_model(
             # best component is the pose's alone. Their table prior (dof_prior) stays.
             extra = np.flatnonzero(scale)
             n, m = len(idx), len(extra)
-            g = skeleton._stature_gradient
+            g = skeleton.stature_gradient
             block = np.zeros((len(means), n + m, n + m))
             block[:, :n, :n] = prec
             block[:, n:, n:] = stature_prior * np.outer(g, g)
@@ -102,14 +102,16 @@ def model_for_config(skeleton: Skeleton, layout: str, config, device: wp.context
     return build_model(skeleton, layout, smooth_translation_scale=c.smooth_translation_scale,
                        smooth_scale_step=c.smooth_scale_step, w_pose=c.w_pose, scale_prior_sd=c.scale_prior_sd,
                        adapt_segments=c.adapt_segments, pose_prior=config_prior(skeleton, c), w_prior=c.w_prior,
-                       stature_prior=config_stature_prior(c), device=device)  # fmt: skip
+                       stature_prior=config_stature_prior(skeleton, c), device=device)  # fmt: skip
 
 
-def config_stature_prior(config) -> float:
-    """The stature prior's weight a config gives the model: ``stature_prior`` where the segment lengths are estimated
-    over the frames (``segment_memory``), else 0 (the fixed scales do not need it)."""
+def config_stature_prior(skeleton: Skeleton, config) -> float:
+    """The stature prior's weight in the model a config builds: ``stature_prior`` where the segment lengths are
+    estimated over the frames (``segment_memory``) and a learned prior carries the block (its weight > 0), else 0
+    (the fixed scales do not need it; without a learned prior there is no block to fold it into)."""
     c = config
-    return float(c.stature_prior) if (c.adapt_segments and c.segment_memory > 0) else 0.0
+    learned = config_prior(skeleton, c) is not None and c.w_prior > 0
+    return float(c.stature_prior) if (learned and c.adapt_segments and c.segment_memory > 0) else 0.0
 
 
 def config_prior(skeleton: Skeleton, config) -> PosePrior | None:
@@ -206,7 +208,7 @@ def segment_information(model: Model, skeleton: Skeleton, layout: str, params, s
     # The scales' own priors' curvature is not the data's.
     own = np.diag(model.arrays.dof_prior.numpy()[s])
     if stature_prior > 0:
-        own = own + stature_prior * np.outer(skeleton._stature_gradient, skeleton._stature_gradient)
+        own = own + stature_prior * np.outer(skeleton.stature_gradient, skeleton.stature_gradient)
     info = []
     for h in H:
         hss = h[np.ix_(s, s)] - own

@@ -280,12 +280,13 @@ class Skeleton:
     def stature(self, size: float | np.ndarray, dof: np.ndarray) -> np.ndarray:
         """The personalised skeleton's vertical extent at rest [m] (a human's stature): ``size`` [m] with the segment
         scales of ``dof`` [..., D] applied. Linear in the scales while they are small, so cheap per frame."""
-        grad = self._stature_gradient
+        grad = self.stature_gradient
         return np.asarray(size) * (1.0 + np.asarray(dof)[..., self.dof_kind == DofKind.SCALE] @ grad)
 
     @cached_property
-    def _stature_gradient(self) -> np.ndarray:
-        """d(extent)/d(scale) / extent for each scale DOF, by differences of the rest pose (computed once)."""
+    def stature_gradient(self) -> np.ndarray:
+        """d(extent)/d(scale) / extent for each scale DOF, [number of scale DOFs], by differences of the rest pose
+        (computed once): the relative change of the stature per unit of each segment scale."""
         scales = np.flatnonzero(self.dof_kind == DofKind.SCALE)
         base = np.array([0.0, 0.0, 0.0, 1.0])
         sites = np.arange(self.site_count)

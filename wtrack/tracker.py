@@ -314,9 +314,8 @@ class Tracker:
         if c.segment_memory > 0 and c.adapt_segments and c.w_smooth > 0 and self._scale_dofs.any():
             try:
                 with np.errstate(all="ignore"):
-                    stature = config_stature_prior(c) if config_prior(self.skeleton, c) is not None else 0.0
                     info = segment_information(self.model, self.skeleton, layout, self.params, c.sigma_fraction,
-                                               self.device, stature)  # fmt: skip
+                                               self.device, config_stature_prior(self.skeleton, c))  # fmt: skip
             except np.linalg.LinAlgError:
                 info = None
             if info is not None and not (np.all(np.isfinite(info)) and np.all(info < 1e12)):
