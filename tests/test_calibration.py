@@ -171,3 +171,30 @@ def test_the_population_height_sets_the_scale():
     assert sizes[None] == pytest.approx(1.70, rel=0.06)
     with pytest.raises(ValueError, match="population_height"):
         TrackerConfig(population_height=-1.0)
+
+
+@pytest.mark.parametrize("name", ["poses", "athletic"])
+def test_dancers_and_kickers_leaning_in_place_do_not_tilt_the_floor(name):
+    """wtrack eval's poses scene (a kick, a punch and two dances in place at 4.5-7.5 m) and athletic scene (a kick, a
+    jump, a raised-leg dance, a dribble) at realistic noise, told the intrinsics: the leaning axes misled the
+    convergence cue (poses: 20.6° for 7°), and the horizon cue, searched within ±12° of it among its inliers, did not
+    correct it (pitch 13.6° / 6.2° off, camera height +74% / +48%). Searched over every pitch and read from every
+    sample, the horizon cue sets the pitch within 3° (now 1.7° / 1.6°)."""
+    import zlib
+
+    from wtrack.eval.runner import SCENES
+    from wtrack.eval.scenes import NoiseModel, render
+
+    from .conftest import shared_path
+
+    spec = SCENES[name]
+    placements, camera = spec.build(shared_path("data/mocap").parent.parent, spec.frames)
+    scene = render(name, placements, spec.frames, camera, NoiseModel.named("realistic"),
+                   seed=zlib.crc32(f"{name}/realistic".encode()))  # fmt: skip
+    stature = float(np.mean(list(scene.sizes.values())))
+    est = calibrate(scene.frames, _intrinsics(camera), LayoutRoles.build(load_skeleton(), "body25"), stature,
+                    with_uncertainty=False)  # fmt: skip
+    true_pitch, _ = _angles(camera.R[:, 2])
+    true_height = float(-(camera.R.T @ camera.t)[2])
+    assert est.pitch_observable and abs(est.pitch_deg - true_pitch) < 3.0, (est.pitch_deg, true_pitch)
+    assert abs(est.camera_height / true_height - 1) < 0.25, (est.camera_height, true_height)

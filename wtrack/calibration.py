@@ -43,6 +43,7 @@ DEGENERATE_SPREAD = 0.02
 pitch to be read from them; the eval's scenes give 0.06-0.09, a couple dancing in the image centre 0.008."""
 DEGENERATE_PRIOR = 0.05
 FOV_RANGE_DEG = (25.0, 130.0)
+"""Horizontal fields of view searched when the focal length is unknown."""
 MAX_BEND = 0.05
 """Largest sideways offset of an axis point from the foot-top line, as a fraction of its length, of an upright
 sample (about 3°)."""
@@ -50,11 +51,20 @@ MAX_PROPORTION = 0.10
 """Largest difference between where an axis point divides the foot-top line and where it does standing."""
 FOCAL_AGREEMENT_DEG = 1.0
 """The convergence and horizon cues must agree within this [deg] at the estimated focal length."""
-HORIZON_RANGE_DEG = 12.0
-"""How far the horizon cue may move the convergence cue's pitch [deg]."""
-MIN_LOG_DEPTH_SPREAD = 0.12
-"""People's distances must spread by about ±12% for the focal length to be read from the drift of statures."""
-"""Horizontal fields of view searched when the focal length is unknown."""
+HORIZON_PITCH_RANGE_DEG = (-30.0, 60.0)
+"""Pitches searched by the horizon cue [deg], whatever the convergence cue said: under heavy detector noise, or
+with few people in a narrow band of columns, the convergence cue can be 10-30° off (wtrack eval's poses scene:
+20.6° for 7°), beyond any window around it."""
+LEVEL_SD_DEG = 10.0
+"""Where the convergence cue cannot see the pitch, the level camera it assumes is taken as this uncertain [deg]
+(cameras are mostly held or mounted within about ±10° of level) when the horizon cue is weighed against it."""
+HORIZON_STEP_DEG = 3.0
+"""The horizon cue's search step [deg]; the crossing is interpolated between steps."""
+MIN_LOG_SIZE_SPREAD = 0.05
+"""People's image sizes (axis lengths) must spread by this much (sd of their log) for the horizon cue: the drift
+of statures with distance is read only where distances differ. Image size stands in for distance because it does
+not depend on the pitch being tested (distances along the foot rays do, and under a wrong pitch their spread
+shrinks: the poses scene's 4.5-7.5 m looked like one distance from 20.6°)."""
 
 
 @dataclass
@@ -375,12 +385,17 @@ class SelfCalibration:
         normals = axis_normals(rays, valid)
         u, inlier, observable = estimate_up(normals, rf, rt, length**2)
         rel, dist = relative_statures(rf, rt, frac[:, 0], frac[:, -1], u)
-        good = (inlier > 0.5) & np.isfinite(rel) & (rel > 0.05) & (dist > 0)
+        valid_rel = np.isfinite(rel) & (rel > 0.05) & (dist > 0)
+        good = (inlier > 0.5) & valid_rel
         if good.sum() < max(10, 0.2 * len(rel)):
             return None
         disagreement = np.inf
-        if np.std(np.log(dist[good])) >= MIN_LOG_DEPTH_SPREAD:
-            horizon = self._horizon_pitch(u, rf[good], rt[good], frac[good], length[good], track[good])
+        if np.std(np.log(length[valid_rel])) >= MIN_LOG_SIZE_SPREAD:
+            # The horizon cue reads every sample, not only the convergence cue's inliers: those are the samples
+            # that agree with the convergence cue's up, and when that up is wrong they bias the drift toward it
+            # (wtrack eval's athletic scene at low noise: 16.4° for 8°; from every sample 10.1°).
+            horizon = self._horizon_pitch(u, rf[valid_rel], rt[valid_rel], frac[valid_rel], length[valid_rel],
+                                          track[valid_rel])  # fmt: skip
             if horizon is not None:
                 delta, var_h = horizon
                 # Both cues' pitches, combined by their variances. The convergence cue's: the samples' lean
@@ -389,11 +404,13 @@ class SelfCalibration:
                 lean_var = (1.4826 * np.median(e)) ** 2
                 people = max(len(np.unique(track[good])), 1)
                 spread = np.linalg.eigvalsh(np.einsum("na,nb->ab", normals[good], normals[good]) / good.sum())[1]
-                var_vp = lean_var / (people * max(spread, 1e-9)) if observable else np.inf
-                share = 1.0 if not np.isfinite(var_vp) else var_vp / (var_vp + var_h)
+                # Where it cannot see the pitch, its level camera is a prior of LEVEL_SD_DEG: a horizon cue as
+                # uncertain (two people standing still at nearly one distance) moves it only part of the way.
+                var_vp = lean_var / (people * max(spread, 1e-9)) if observable else np.radians(LEVEL_SD_DEG) ** 2
+                share = var_vp / (var_vp + var_h)
                 u = _rotate_pitch(u, share * delta)
                 rel, _ = relative_statures(rf, rt, frac[:, 0], frac[:, -1], u)
-                disagreement, observable = abs(np.degrees(delta)), True
+                disagreement, observable = abs(np.degrees(delta)), bool(observable or var_h < var_vp)
         h = self.mean_size / float(np.median(rel[good]))
         # Optical axis (0, 0, 1): pitch = its angle below the horizon; roll = the tilt of the camera's x axis.
         pitch = float(np.degrees(np.arcsin(np.clip(-u[2], -1, 1))))
@@ -403,9 +420,16 @@ class SelfCalibration:
 
     @staticmethod
     def _horizon_pitch(u, rf, rt, frac, length, track) -> tuple[float, float] | None:
-        """The pitch change [rad] (within ±HORIZON_RANGE_DEG) under which relative statures stop drifting with
-        distance and its variance [rad²], or None when the drift does not change sign in that range."""
-        deltas = np.radians(np.linspace(-HORIZON_RANGE_DEG, HORIZON_RANGE_DEG, 25))
+        """The pitch change [rad] that makes relative statures stop drifting with distance, and its variance
+        [rad²]; None when no pitch in ``HORIZON_PITCH_RANGE_DEG`` does.
+
+        The drift (d log stature / d log distance) rises with the pitch through zero at the true one; beyond, where
+        the horizon passes below the people's feet, it saturates and wanders. So only crossings from below zero to
+        above count, and of those the one nearest the convergence cue's pitch."""
+        pitch = np.degrees(np.arcsin(np.clip(-u[2], -1.0, 1.0)))
+        lo, hi = HORIZON_PITCH_RANGE_DEG
+        # _rotate_pitch(u, d) lowers the pitch by d: the deltas that visit every pitch in the range.
+        deltas = np.radians(pitch - np.arange(lo, hi + HORIZON_STEP_DEG / 2, HORIZON_STEP_DEG))[::-1]
         slopes, variances = [], []
         for d in deltas:
             rel, dist = relative_statures(rf, rt, frac[:, 0], frac[:, -1], _rotate_pitch(u, d))
@@ -415,8 +439,8 @@ class SelfCalibration:
             slopes.append(b)
             variances.append(v)
         slopes = np.array(slopes)
-        sign = np.sign(slopes)
-        cross = np.nonzero((sign[:-1] * sign[1:] < 0) & np.isfinite(slopes[:-1]) & np.isfinite(slopes[1:]))[0]
+        finite = np.isfinite(slopes[:-1]) & np.isfinite(slopes[1:])
+        cross = np.nonzero(finite & (slopes[:-1] < 0) & (slopes[1:] > 0))[0]
         if len(cross) == 0:
             return None
         k = cross[np.argmin(np.abs(deltas[cross]))]  # the crossing nearest the convergence cue's answer
