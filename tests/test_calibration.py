@@ -198,3 +198,49 @@ def test_dancers_and_kickers_leaning_in_place_do_not_tilt_the_floor(name):
     true_height = float(-(camera.R.T @ camera.t)[2])
     assert est.pitch_observable and abs(est.pitch_deg - true_pitch) < 3.0, (est.pitch_deg, true_pitch)
     assert abs(est.camera_height / true_height - 1) < 0.25, (est.camera_height, true_height)
+
+
+def test_two_people_at_two_distances_give_the_drift_and_unmatched_detections_are_not_one_person():
+    """The horizon cue's drift of log stature with log distance: two people standing at 4 m and 6.5 m, of equal
+    stature, give no drift with a finite variance (two points cannot show their scatter: the statures' spread is
+    assumed); detections of no known track (-1) are each their own person — lumped together, ten partial detections
+    whose statures fall with distance made a third "person" with a drift of its own."""
+    from wtrack.calibration import _slope
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([np.log(4.0) + 0.01 * rng.standard_normal(60), np.log(6.5) + 0.01 * rng.standard_normal(60)])
+    y = np.log(1.7 / 1.6) + 0.01 * rng.standard_normal(120)
+    group = np.repeat([0, 1], 60)
+    slope, var = _slope(x, y, np.ones(120), group)
+    assert abs(slope) < 0.05 and np.isfinite(var) and var > 0
+    xu = np.log(np.linspace(3.0, 9.0, 10))
+    yu = np.log(1.0) - 0.8 * (xu - xu.mean())  # partial detections: their "statures" shrink with distance
+    s2, _ = _slope(np.concatenate([x, xu]), np.concatenate([y, yu]), np.ones(130),
+                   np.concatenate([group, np.full(10, -1)]))  # fmt: skip
+    assert abs(s2) < 0.05, s2
+
+
+def test_online_self_calibration_behind_a_kicking_person():
+    """wtrack eval's occlude scene (a person kicking in place at 4 m, a walker passing behind at 6.5 m; realistic
+    noise) tracked with only the intrinsics: the two people's axes stand in one band of columns, so the pitch comes
+    from their two distances. With the tracker's unmatched detections lumped into one "person" and two people too
+    few for a between-person drift, the online estimate was pitched +5.9° off (camera height +29%)."""
+    import zlib
+
+    from wtrack.eval.runner import SCENES
+    from wtrack.eval.scenes import NoiseModel, render
+
+    from .conftest import shared_path
+
+    spec = SCENES["occlude"]
+    placements, camera = spec.build(shared_path("data/mocap").parent.parent, spec.frames)
+    scene = render("occlude", placements, spec.frames, camera, NoiseModel.named("realistic"),
+                   seed=zlib.crc32(b"occlude/realistic"))  # fmt: skip
+    stature = float(np.mean(list(scene.sizes.values())))
+    tr = Tracker(_intrinsics(camera), TrackerConfig(population_height=stature), layout=scene.layout)
+    for det in scene.frames:
+        tr.update(det)
+    true_pitch, _ = _angles(camera.R[:, 2])
+    true_height = float(-(camera.R.T @ camera.t)[2])
+    assert abs(tr.floor.pitch_deg - true_pitch) < 2.5, (tr.floor.pitch_deg, true_pitch)
+    assert abs(tr.floor.camera_height / true_height - 1) < 0.15, (tr.floor.camera_height, true_height)

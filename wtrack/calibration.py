@@ -58,6 +58,9 @@ with few people in a narrow band of columns, the convergence cue can be 10-30° 
 LEVEL_SD_DEG = 10.0
 """Where the convergence cue cannot see the pitch, the level camera it assumes is taken as this uncertain [deg]
 (cameras are mostly held or mounted within about ±10° of level) when the horizon cue is weighed against it."""
+STATURE_SPREAD = 0.03
+"""Standard deviation of the log statures of people seen together (about 5 cm at 1.70 m; adults at large spread
+by about 4%): the least scatter the horizon cue's between-person drift is given."""
 HORIZON_STEP_DEG = 3.0
 """The horizon cue's search step [deg]; the crossing is interpolated between steps."""
 MIN_LOG_SIZE_SPREAD = 0.05
@@ -235,14 +238,14 @@ def _rotate_pitch(u: np.ndarray, angle: float) -> np.ndarray:
     return u * np.cos(angle) + np.cross(a, u) * np.sin(angle) + a * (a @ u) * (1 - np.cos(angle))
 
 
-def _fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+def _fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, min_sd: float = 0.0) -> tuple[float, float]:
     """Robust weighted slope of y on x through the weighted means (two passes, residuals beyond 3 MADs dropped) and
     its variance; (0, inf) when x does not vary."""
     keep = w > 0
     slope, var = 0.0, np.inf
     for _ in range(2):
         ww = w * keep
-        if ww.sum() <= 0 or keep.sum() < 3:
+        if ww.sum() <= 0 or keep.sum() < (2 if min_sd > 0 else 3):
             return 0.0, np.inf
         dx = x - np.average(x, weights=ww)
         dy = y - np.average(y, weights=ww)
@@ -253,6 +256,7 @@ def _fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float
         res = dy - slope * dx
         sd = 1.4826 * np.median(np.abs(res[keep])) + 1e-9
         keep = keep & (np.abs(res) < 3 * sd)
+        sd = max(sd, min_sd)
         var = float(sd * sd * np.sum(ww) / max(keep.sum(), 1) / sxx)
     return slope, var
 
@@ -262,6 +266,10 @@ def _slope(x: np.ndarray, y: np.ndarray, w: np.ndarray, group: np.ndarray) -> tu
     it is, must not drift with their distance) and the between-person slope (track means against each other,
     one point per person: people's statures differ) combined by their variances. People walking toward or away
     from the camera inform the first; people at different distances the second. Returns (slope, variance)."""
+    # A sample of no known track (a detection the tracker did not match) is a person of its own, not one with
+    # every other unmatched detection (lumped together they made a "person" whose stature drifted with distance
+    # as much as false and partial detections do).
+    group = np.where(group < 0, group.max(initial=0) + 1 + np.arange(len(group)), group)
     _, inv = np.unique(group, return_inverse=True)
     sw = np.bincount(inv, w)
     mx = np.bincount(inv, w * x) / np.maximum(sw, 1e-12)
@@ -269,9 +277,14 @@ def _slope(x: np.ndarray, y: np.ndarray, w: np.ndarray, group: np.ndarray) -> tu
     b_in, v_in = _fit_line(x - mx[inv], y - my[inv], w)
     count = np.bincount(inv)
     tracks = count >= 3
-    b_bt, v_bt = _fit_line(mx[tracks], my[tracks], np.ones(int(tracks.sum()))) if tracks.sum() >= 3 else (0.0, np.inf)
+    # Between people the residual is at least the spread of their statures (STATURE_SPREAD), which two or three
+    # people cannot show themselves: with it, two people at two distances give a slope of honest variance.
+    fit_bt = tracks.sum() >= 2
+    b_bt, v_bt = (
+        _fit_line(mx[tracks], my[tracks], np.ones(int(tracks.sum())), STATURE_SPREAD) if fit_bt else (0.0, np.inf)
+    )
     # Samples of one person are correlated frame to frame: count each track's samples as a few independent ones.
-    v_in *= max(1.0, float(np.median(count)) / 10.0)
+    v_in *= max(1.0, float(np.median(count[tracks])) / 10.0) if tracks.any() else 1.0
     if not np.isfinite(v_in) and not np.isfinite(v_bt):
         return 0.0, np.inf
     a_in = 0.0 if not np.isfinite(v_in) else 1.0 / max(v_in, 1e-18)
