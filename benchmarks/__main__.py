@@ -9,6 +9,7 @@
     python -m benchmarks soak [--frames 30000] [--persons 8] [--mode both|spool|memory]
     python -m benchmarks streaming [--persons 1,8]     (VMC and WebSocket cost per person, latency)
     python -m benchmarks video [--video V] [--model M.onnx] [--frames N]   (decode/detect/track pipelined vs not)
+    python -m benchmarks calibration [--noise low,realistic,heavy] [--seeds 2] [--camera intrinsics|size] [--online]
 
 Every figure printed names the device it ran on; the NumPy/PyTorch baseline runs in the same process.
 """
@@ -16,6 +17,7 @@ Every figure printed names the device it ran on; the NumPy/PyTorch baseline runs
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import warp as wp
 
@@ -75,6 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     vi.add_argument("--frames", type=int)
     vi.add_argument("--device", default="cpu", help="where the tracker runs")
     vi.add_argument("--detector-device", help="where the detector runs (cpu, cuda; default: --device)")
+    ca = sub.add_parser("calibration", help="self-calibration alone on wtrack eval's scenes, against the truth")
+    ca.add_argument("--shared", default=str(Path(__file__).resolve().parents[1].parent / "shared"))
+    ca.add_argument("--noise", default="low,realistic,heavy")
+    ca.add_argument("--seeds", type=int, default=2)
+    ca.add_argument("--camera", default="intrinsics", choices=["intrinsics", "size"])
+    ca.add_argument("--online", action="store_true", help="the tracker's online estimate, fed its own ids")
     args = parser.parse_args(argv)
     if args.what is None:
         args = parser.parse_args(["speed"] + (argv or []))
@@ -102,6 +110,10 @@ def main(argv: list[str] | None = None) -> int:
         from .video import bench_video
 
         bench_video(args.video, args.model, args.frames, args.device, args.detector_device)
+    elif args.what == "calibration":
+        from .calibration import bench_calibration
+
+        bench_calibration(Path(args.shared), args.noise.split(","), args.seeds, args.camera, args.online)
     elif args.what == "export":
         from .export import bench_export  # needs usd-core, which a bare GPU machine may lack
 

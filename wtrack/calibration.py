@@ -61,6 +61,9 @@ LEVEL_SD_DEG = 10.0
 STATURE_SPREAD = 0.03
 """Standard deviation of the log statures of people seen together (about 5 cm at 1.70 m; adults at large spread
 by about 4%): the least scatter the horizon cue's between-person drift is given."""
+DRIFT_CONFLICT = 3.0
+"""Within- and between-person drifts further apart than this many standard errors conflict (the between-person one
+is then kept alone)."""
 HORIZON_STEP_DEG = 3.0
 """The horizon cue's search step [deg]; the crossing is interpolated between steps."""
 MIN_LOG_SIZE_SPREAD = 0.05
@@ -289,6 +292,14 @@ def _slope(x: np.ndarray, y: np.ndarray, w: np.ndarray, group: np.ndarray) -> tu
         return 0.0, np.inf
     a_in = 0.0 if not np.isfinite(v_in) else 1.0 / max(v_in, 1e-18)
     a_bt = 0.0 if not np.isfinite(v_bt) else 1.0 / max(v_bt, 1e-18)
+    # Where the two disagree beyond their errors, the within-person drift holds something other than the pitch — a
+    # person's measured stature changing as they walk toward or away for the detector's reasons (keypoints placed
+    # differently as people grow and blur) — and only the between-person one, made honest by the statures' spread,
+    # is kept. On the street video the within-person drift alone pitched the camera 22° (3.2 m up) where the
+    # convergence cue and the between-person drift agree on 9-11° (1.6-1.8 m, as the rows of near and far people's
+    # heads say).
+    if a_bt > 0 and a_in > 0 and abs(b_in - b_bt) > DRIFT_CONFLICT * np.sqrt(v_in + v_bt):
+        a_in = 0.0
     return (a_in * b_in + a_bt * b_bt) / (a_in + a_bt), 1.0 / (a_in + a_bt)
 
 
