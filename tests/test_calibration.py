@@ -244,3 +244,27 @@ def test_online_self_calibration_behind_a_kicking_person():
     true_height = float(-(camera.R.T @ camera.t)[2])
     assert abs(tr.floor.pitch_deg - true_pitch) < 2.5, (tr.floor.pitch_deg, true_pitch)
     assert abs(tr.floor.camera_height / true_height - 1) < 0.15, (tr.floor.camera_height, true_height)
+
+
+def test_tracks_whose_own_drifts_disagree_leave_the_pitch_to_the_drift_between_people():
+    """Two people standing at 4.0 and 4.2 m (no drift between them, a weak cue) and five tracks whose statures drift
+    with distance by +0.9, +1.0, +0.8, 0.0 and -0.2 — as standing people's do while a handheld camera tilts (their
+    image size stays, their foot rays turn): their drifts disagree beyond their errors, so they do not measure one
+    pitch, and the drift between people alone is kept, with its larger variance. (Pooled, the within-person drift
+    gave +0.49 ± 0.06.)"""
+    from wtrack.calibration import _slope
+
+    rng = np.random.default_rng(1)
+    xs, ys, gs = [], [], []
+    for g, d in enumerate((4.0, 4.2)):
+        xs.append(np.log(d) + 0.002 * rng.standard_normal(40))
+        ys.append(0.01 * rng.standard_normal(40))
+        gs.append(np.full(40, g))
+    for g, (d, drift) in enumerate(((4.1, 0.9), (4.2, 1.0), (4.3, 0.8), (4.4, 0.0), (4.5, -0.2)), start=2):
+        x = np.log(d) + np.linspace(-0.15, 0.15, 60)
+        xs.append(x)
+        ys.append(drift * (x - x.mean()) + 0.005 * rng.standard_normal(60))
+        gs.append(np.full(60, g))
+    x, y, g = np.concatenate(xs), np.concatenate(ys), np.concatenate(gs)
+    slope, var = _slope(x, y, np.ones(len(x)), g)
+    assert abs(slope) < 0.1 and var > 0.05, (slope, var)

@@ -62,8 +62,8 @@ STATURE_SPREAD = 0.03
 """Standard deviation of the log statures of people seen together (about 5 cm at 1.70 m; adults at large spread
 by about 4%): the least scatter the horizon cue's between-person drift is given."""
 DRIFT_CONFLICT = 3.0
-"""Within- and between-person drifts further apart than this many standard errors conflict (the between-person one
-is then kept alone)."""
+"""Within- and between-person drifts further apart than this many standard errors conflict, as do tracks' own
+drifts scattered this far beyond their errors (the between-person drift is then kept alone)."""
 HORIZON_STEP_DEG = 3.0
 """The horizon cue's search step [deg]; the crossing is interpolated between steps."""
 MIN_LOG_SIZE_SPREAD = 0.05
@@ -264,6 +264,26 @@ def _fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, min_sd: float = 0.0) 
     return slope, var
 
 
+def _heterogeneous(x: np.ndarray, y: np.ndarray, w: np.ndarray, inv: np.ndarray, tracks: np.ndarray) -> bool:
+    """Whether the tracks' own drifts (slopes of y on x, each track's samples discounted as in :func:`_slope`)
+    disagree beyond their errors: Cochran's Q over the tracks of at least 10 samples above its mean plus
+    ``DRIFT_CONFLICT`` standard deviations (a χ² of n - 1 degrees of freedom)."""
+    b, v = [], []
+    for t in np.nonzero(tracks)[0]:
+        m = inv == t
+        if m.sum() >= 10:
+            bi, vi = _fit_line(x[m], y[m], w[m])
+            if np.isfinite(vi) and vi > 0:
+                b.append(bi)
+                v.append(vi * max(1.0, m.sum() / 10.0))
+    if len(b) < 2:
+        return False
+    b, v = np.array(b), np.array(v)
+    mean = np.sum(b / v) / np.sum(1 / v)
+    q = np.sum((b - mean) ** 2 / v)
+    return bool(q > len(b) - 1 + DRIFT_CONFLICT * np.sqrt(2 * (len(b) - 1)))
+
+
 def _slope(x: np.ndarray, y: np.ndarray, w: np.ndarray, group: np.ndarray) -> tuple[float, float]:
     """The drift of y with x: the within-person slope (each track's own mean removed: a person's stature, whatever
     it is, must not drift with their distance) and the between-person slope (track means against each other,
@@ -299,6 +319,13 @@ def _slope(x: np.ndarray, y: np.ndarray, w: np.ndarray, group: np.ndarray) -> tu
     # convergence cue and the between-person drift agree on 9-11° (1.6-1.8 m, as the rows of near and far people's
     # heads say).
     if a_bt > 0 and a_in > 0 and abs(b_in - b_bt) > DRIFT_CONFLICT * np.sqrt(v_in + v_bt):
+        a_in = 0.0
+    # So too where the tracks' own drifts disagree with each other beyond their errors: then they do not measure one
+    # pitch. On the street video (online, the tracker's 19 tracks) seven long tracks' drifts spread over 1.0-1.6 at
+    # every pitch tried, three near +1 throughout — as people's do whose image size stays while their foot rays
+    # turn (standing while the handheld camera tilts) — and pitched the online estimate 16.4° (2.56 m up) against
+    # 11.9° (1.95 m) without them.
+    if a_in > 0 and a_bt > 0 and _heterogeneous(x, y, w, inv, tracks):
         a_in = 0.0
     return (a_in * b_in + a_bt * b_bt) / (a_in + a_bt), 1.0 / (a_in + a_bt)
 
