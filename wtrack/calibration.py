@@ -11,7 +11,8 @@ camera frame:
 * horizon — with u known, each sample's stature relative to the camera height follows from its foot and top rays
   (the foot meets the floor u·x = −h, the top lies straight above it). Under a wrong pitch a person's measured
   stature drifts as they walk toward or away from the camera, and people at different distances disagree; the
-  pitch is the one without drift (within each person, and between people, combined by their variances).
+  pitch is the one without drift (within each person, and between people, combined by their variances; where the
+  two conflict, or the tracks' own drifts disagree, between people only), searched over every plausible pitch.
 
 The two pitches are combined by their variances. One camera cannot see absolute scale: the camera height is fixed
 by the population's mean stature (the skeleton's default size, 1.70 m for the human skeleton), so the median person
@@ -243,7 +244,8 @@ def _rotate_pitch(u: np.ndarray, angle: float) -> np.ndarray:
 
 def _fit_line(x: np.ndarray, y: np.ndarray, w: np.ndarray, min_sd: float = 0.0) -> tuple[float, float]:
     """Robust weighted slope of y on x through the weighted means (two passes, residuals beyond 3 MADs dropped) and
-    its variance; (0, inf) when x does not vary."""
+    its variance; (0, inf) when x does not vary. ``min_sd``: the least residual scatter assumed (then two points
+    give a slope and a variance)."""
     keep = w > 0
     slope, var = 0.0, np.inf
     for _ in range(2):
@@ -288,7 +290,8 @@ def _slope(x: np.ndarray, y: np.ndarray, w: np.ndarray, group: np.ndarray) -> tu
     """The drift of y with x: the within-person slope (each track's own mean removed: a person's stature, whatever
     it is, must not drift with their distance) and the between-person slope (track means against each other,
     one point per person: people's statures differ) combined by their variances. People walking toward or away
-    from the camera inform the first; people at different distances the second. Returns (slope, variance)."""
+    from the camera inform the first; people at different distances the second. Where the two conflict, or the
+    tracks' own slopes disagree (:func:`_heterogeneous`), the between-person slope alone. Returns (slope, variance)."""
     # A sample of no known track (a detection the tracker did not match) is a person of its own, not one with
     # every other unmatched detection (lumped together they made a "person" whose stature drifted with distance
     # as much as false and partial detections do).
@@ -321,7 +324,7 @@ def _slope(x: np.ndarray, y: np.ndarray, w: np.ndarray, group: np.ndarray) -> tu
     if a_bt > 0 and a_in > 0 and abs(b_in - b_bt) > DRIFT_CONFLICT * np.sqrt(v_in + v_bt):
         a_in = 0.0
     # So too where the tracks' own drifts disagree with each other beyond their errors: then they do not measure one
-    # pitch. On the street video (online, the tracker's 19 tracks) seven long tracks' drifts spread over 1.0-1.6 at
+    # pitch. On the street video (online, the tracker's 19 tracks) seven long tracks' drifts spread by 0.7-1.6 at
     # every pitch tried, three near +1 throughout — as people's do whose image size stays while their foot rays
     # turn (standing while the handheld camera tilts) — and pitched the online estimate 16.4° (2.56 m up) against
     # 11.9° (1.95 m) without them.
