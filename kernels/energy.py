@@ -81,8 +81,8 @@ def prior_cost(p: int, k: int, model: ModelArrays, dof_in: wp.array2d(dtype=floa
         a = model.prior_dof[i]
         da = dof_in[p, a] - model.prior_mean[k, a]
         acc = 0.5 * model.prior_prec[k, a, a] * da
-        for j in range(i):
-            b = model.prior_dof[j]
+        for nb in range(model.prior_nbr_lower[i] - 1):  # the non-zero entries left of the diagonal
+            b = model.prior_dof[model.prior_nbr[i, nb]]
             acc += model.prior_prec[k, a, b] * (dof_in[p, b] - model.prior_mean[k, b])
         c += 2.0 * da * acc
     return c
@@ -116,8 +116,11 @@ def prior_component(p: int, model: ModelArrays, dof_in: wp.array2d(dtype=float),
 def prior_gradient_row(p: int, k: int, a: int, model: ModelArrays, dof_in: wp.array2d(dtype=float)) -> float:
     """½ ∂E_P/∂θ_a of the learned prior's component k: (P_k δ_k)_a (0 for a DOF the prior does not cover)."""
     g = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
-    for j in range(model.prior_dof.shape[0]):
-        b = model.prior_dof[j]
+    i = model.prior_index[a]
+    if i < 0:
+        return g
+    for nb in range(model.prior_nbr_n[i]):
+        b = model.prior_dof[model.prior_nbr[i, nb]]
         g += model.prior_prec[k, a, b] * (dof_in[p, b] - model.prior_mean[k, b])
     return g
 
@@ -306,8 +309,8 @@ def normal_equations(p: int, sigma_p: float, model: ModelArrays, inputs_in: Pers
         for i in range(model.prior_dof.shape[0]):
             a = model.prior_dof[i]
             grad_out[p, a] = grad_out[p, a] + prior_gradient_row(p, k, a, model, dof_in)
-            for j in range(i + 1):
-                b = model.prior_dof[j]
+            for nb in range(model.prior_nbr_lower[i]):
+                b = model.prior_dof[model.prior_nbr[i, nb]]
                 hess_out[p, a, b] = hess_out[p, a, b] + model.prior_prec[k, a, b]
 
 

@@ -148,7 +148,6 @@ def prior_sum(p: int, i: int, it: int, model: ModelArrays, dof_in: wp.array2d(dt
     ``sc.prior_cost[p, k]`` — for every component at it = 0 (the frame's choice), else for the frame's component.
 
     One thread summing all n² terms is the slowest part of a GPU frame; n threads of n terms each are not."""
-    n = model.prior_dof.shape[0]
     a = model.prior_dof[i]
     k0 = int(0)  # noqa: UP018 (a dynamic Warp variable)
     k1 = model.prior_const.shape[0]
@@ -160,8 +159,8 @@ def prior_sum(p: int, i: int, it: int, model: ModelArrays, dof_in: wp.array2d(dt
         ta = applied_step(a, 1, sc.best[p, a], sc.step[p, a], model)
     for k in range(k0, k1):
         row = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
-        for j in range(n):
-            b = model.prior_dof[j]
+        for nb in range(model.prior_nbr_n[i]):
+            b = model.prior_dof[model.prior_nbr[i, nb]]
             tb = dof_in[p, b]
             if it > 0:
                 tb = applied_step(b, 1, sc.best[p, b], sc.step[p, b], model)

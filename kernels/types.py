@@ -53,7 +53,12 @@ class ModelArrays:
     prior_dof: the DOFs it covers, ascending, [n] int. prior_mean: component means in DOF space [rad], [K_P, D]
     (0 outside prior_dof). prior_prec: precisions times the prior's weight, in DOF space [1/rad²],
     [K_P, T, T] with T = max(D, 64) (zero-padded, so a 64-wide tile loads it; 0 outside prior_dof). prior_const:
-    each component's constant c_k times the weight, [K_P].
+    each component's constant c_k times the weight, [K_P]. prior_nbr: for each covered DOF i (an index into
+    prior_dof), the indices j whose precision entry is non-zero in some component, ascending and including i, -1
+    after the end, [n, n] int; prior_nbr_n: their count, [n]; prior_nbr_lower: how many of them are ≤ i, [n];
+    prior_index: each DOF's index into prior_dof, -1 where it is not covered, [D] int. The kernels sum the
+    quadratic over these only: a prior whose precision is block-diagonal (the pose block and the stature prior's
+    block over the segment scales) costs the blocks' n², not the whole.
     """
 
     joint_parent: wp.array(dtype=int)
@@ -74,6 +79,10 @@ class ModelArrays:
     prior_mean: wp.array2d(dtype=float)
     prior_prec: wp.array3d(dtype=float)
     prior_const: wp.array(dtype=float)
+    prior_nbr: wp.array2d(dtype=int)
+    prior_nbr_n: wp.array(dtype=int)
+    prior_nbr_lower: wp.array(dtype=int)
+    prior_index: wp.array(dtype=int)
 
 
 PRIOR_TILE = 64
@@ -371,6 +380,18 @@ def make_model(
     m.prior_mean = arr(np.asarray(mean, np.float32).reshape(-1, D), wp.float32)
     m.prior_prec = arr(np.asarray(prec, np.float32).reshape(-1, T, T), wp.float32)
     m.prior_const = arr(np.asarray(const, np.float32), wp.float32)
+    n = len(idx)
+    nz = np.any(np.asarray(prec)[:, idx[:, None], idx[None, :]] != 0.0, axis=0) | np.eye(n, dtype=bool)
+    nbr = np.full((max(n, 1), max(n, 1)), -1, np.int32)
+    for i in range(n):
+        js = np.flatnonzero(nz[i])
+        nbr[i, : len(js)] = js
+    m.prior_nbr = arr(nbr, wp.int32)
+    m.prior_nbr_n = arr(nz.sum(1).astype(np.int32), wp.int32)
+    m.prior_nbr_lower = arr(np.array([int(nz[i, : i + 1].sum()) for i in range(n)], np.int32), wp.int32)
+    index = np.full(D, -1, np.int32)
+    index[idx] = np.arange(n)
+    m.prior_index = arr(index, wp.int32)
     return Model(m, len(parent), D, len(kpj), chain_dof.shape[1], int(contact.sum()))
 
 

@@ -24,13 +24,14 @@ def random_pose(skel, rng: np.random.Generator, depth: float = 3.0, spread: floa
 
 
 def batch(persons: int, layout: str = "body25", seed: int = 0, device: str = "cpu", w_pose: float = 0.0,
-          w_prior: float = 0.0):  # fmt: skip
+          w_prior: float = 0.0, stature_prior: float = 0.0):  # fmt: skip
     """(skeleton, model, data, heights) with ``persons`` active random persons; ``w_prior`` > 0 adds the skeleton's
-    learned pose prior at that weight."""
+    learned pose prior at that weight, ``stature_prior`` > 0 its block over the segment scales."""
     skel = load_skeleton()
     rng = np.random.default_rng(seed)
     prior = load_prior(skel.pose_prior) if w_prior > 0 else None
-    model = build_model(skel, layout, w_pose=w_pose, pose_prior=prior, w_prior=w_prior, device=device)
+    model = build_model(skel, layout, w_pose=w_pose, pose_prior=prior, w_prior=w_prior, device=device,
+                        stature_prior=stature_prior)  # fmt: skip
     data = make_data(model, persons, device=device)
     heights = rng.uniform(1.5, 1.95, persons)
     bones, kps = person_offsets(skel, layout, heights)

@@ -75,8 +75,9 @@ FOOT_HEIGHT = 0.05  # [m] above the floor when standing
 
 def _energy_problem(seed=1):
     """Three persons with noisy, partly missing observations, a prediction off the pose and violated limits, so
-    that every term of the energy is active."""
-    skel, model, data, _ = batch(3, layout="body25", seed=seed, w_pose=1.0, w_prior=W_PRIOR)
+    that every term of the energy is active; the learned prior carries the stature prior's block over the segment
+    scales, so its precision is block-diagonal (the kernels sum only its non-zero blocks)."""
+    skel, model, data, _ = batch(3, layout="body25", seed=seed, w_pose=1.0, w_prior=W_PRIOR, stature_prior=10.0)
     rng = np.random.default_rng(seed)
     forward_kinematics(model, data)
     project_keypoints(model, data)
@@ -339,3 +340,26 @@ def test_the_cpu_solve_stops_early_only_when_converged():
         out[n] = (data.energy.numpy().copy(), data.kin.joint_pos.numpy().copy())
     np.testing.assert_allclose(out[10][0][active], out[30][0][active], rtol=2e-3)
     assert np.abs(out[10][1][active] - out[30][1][active]).max() < 0.02  # [m]
+
+
+def test_the_learned_prior_is_summed_over_its_non_zero_blocks():
+    """With the stature prior the learned prior covers 45 DOFs, but its precision is two blocks (the pose's 36 and
+    the segment scales' 9, of which the arms' do not touch the stature): the model lists each covered DOF's
+    non-zero partners, so the kernels sum 1,325 terms, not 45² = 2,025, and the lists are exactly the non-zero
+    pattern (the energy and linearisation tests above check the sums against a dense float64 implementation)."""
+    from wtrack import TrackerConfig, load_skeleton
+    from wtrack.model import model_for_config
+
+    skel = load_skeleton()
+    model = model_for_config(skel, "body25", TrackerConfig().resolved(skel))
+    m = model.arrays
+    idx = m.prior_dof.numpy()
+    n = len(idx)
+    prec = m.prior_prec.numpy()[:, idx[:, None], idx[None, :]]
+    nz = np.any(prec != 0, axis=0) | np.eye(n, dtype=bool)
+    counts, lower, nbr = m.prior_nbr_n.numpy(), m.prior_nbr_lower.numpy(), m.prior_nbr.numpy()
+    assert n == 45 and counts.sum() == nz.sum() <= 36**2 + 9**2  # (scales the stature ignores: fewer still)
+    for i in range(n):
+        assert list(nbr[i, : counts[i]]) == list(np.flatnonzero(nz[i])) and lower[i] == nz[i, : i + 1].sum()
+    index = m.prior_index.numpy()
+    assert np.all(index[idx] == np.arange(n)) and np.sum(index >= 0) == n
