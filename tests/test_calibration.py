@@ -268,3 +268,24 @@ def test_tracks_whose_own_drifts_disagree_leave_the_pitch_to_the_drift_between_p
     x, y, g = np.concatenate(xs), np.concatenate(ys), np.concatenate(gs)
     slope, var = _slope(x, y, np.ones(len(x)), g)
     assert abs(slope) < 0.1 and var > 0.05, (slope, var)
+
+
+def test_a_focal_length_the_cues_agree_on_over_a_wide_range_is_not_estimated():
+    """wtrack eval's hide scene (a walker passing behind a nearer person, 60° lens) told only the image size: the
+    convergence and horizon cues agree within 0.3° for every lens from 40° to 65°, so the people seen cannot tell
+    the focal length; the estimate says so and keeps the given one (it took the minimum, a 38° lens: +60%)."""
+    import zlib
+
+    from wtrack.eval.runner import SCENES, scene_camera_as_given
+    from wtrack.eval.scenes import NoiseModel, render
+
+    from .conftest import shared_path
+
+    spec = SCENES["hide"]
+    placements, camera = spec.build(shared_path("data/mocap").parent.parent, spec.frames)
+    scene = render("hide", placements, spec.frames, camera, NoiseModel.named("realistic"),
+                   seed=zlib.crc32(b"hide/realistic"))  # fmt: skip
+    given, _ = scene_camera_as_given(scene.camera, "size")
+    est = calibrate(scene.frames, given, LayoutRoles.build(load_skeleton(), "body25"), 1.6, estimate_focal=True,
+                    with_uncertainty=False)  # fmt: skip
+    assert est.focal_observable is False and est.focal == given.fx

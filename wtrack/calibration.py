@@ -52,6 +52,8 @@ MAX_PROPORTION = 0.10
 """Largest difference between where an axis point divides the foot-top line and where it does standing."""
 FOCAL_AGREEMENT_DEG = 1.0
 """The convergence and horizon cues must agree within this [deg] at the estimated focal length."""
+FOCAL_SHARPNESS = 1.3
+"""... and agree so only over focal lengths within this ratio of each other (a distinct optimum)."""
 HORIZON_PITCH_RANGE_DEG = (-30.0, 60.0)
 """Pitches searched by the horizon cue [deg], whatever the convergence cue said: under heavy detector noise, or
 with few people in a narrow band of columns, the convergence cue can be 10-30° off (wtrack eval's poses scene:
@@ -522,7 +524,13 @@ class SelfCalibration:
         i = int(np.argmin(c))
         finite = c[np.isfinite(c)]
         # An interior optimum where the two pitch cues agree; otherwise the focal length is not observable.
-        if not (0 < i < len(grid) - 1 and np.isfinite(c[i]) and c[i] < FOCAL_AGREEMENT_DEG and len(finite) > 3):
+        # ... and a distinct one: cues that agree over a wide range of focal lengths cannot tell them apart (wtrack
+        # eval's hide scene, 60° lens: within 0.3° from 40° to 65°, and the minimum at 38° was taken).
+        agree = grid[c < FOCAL_AGREEMENT_DEG]
+        sharp = len(agree) > 0 and agree.max() / agree.min() <= FOCAL_SHARPNESS
+        if not (
+            0 < i < len(grid) - 1 and np.isfinite(c[i]) and c[i] < FOCAL_AGREEMENT_DEG and len(finite) > 3 and sharp
+        ):
             est = given[0]
             est.focal_observable = False
             return est
