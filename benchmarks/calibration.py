@@ -7,14 +7,13 @@ the estimate), so every scene can be drawn at several noise levels and noise see
 from __future__ import annotations
 
 import time
-import zlib
 from pathlib import Path
 
 import numpy as np
 
 from wtrack.calibration import calibrate
 from wtrack.config import TrackerConfig
-from wtrack.eval.runner import SCENES, scene_camera_as_given
+from wtrack.eval.runner import SCENES, scene_camera_as_given, seed_of
 from wtrack.eval.scenes import NoiseModel, render
 from wtrack.roles import LayoutRoles
 from wtrack.skeleton import load_skeleton
@@ -24,6 +23,8 @@ from wtrack.tracker import Tracker
 def bench_calibration(shared: Path, noises: list[str], seeds: int, camera_info: str, online: bool) -> None:
     """Print per scene the camera height error [%] and pitch error [deg] of each run, then the shares within 5% /
     2° (and the focal length within 5% where it is estimated) and the mean ms per whole-input estimate."""
+    if not (shared / "data" / "mocap").is_dir():
+        raise SystemExit(f"benchmarks calibration: {shared / 'data' / 'mocap'} not found (pass --shared PATH)")
     skel = load_skeleton()
     H, P, F, ms = [], [], [], []
     print(f"self-calibration, camera told: {camera_info}, {'online (tracker ids)' if online else 'whole input'}, "
@@ -32,9 +33,8 @@ def bench_calibration(shared: Path, noises: list[str], seeds: int, camera_info: 
         placements, cam = spec.build(shared, spec.frames)
         rows = []
         for noise in noises:
-            for k in range(seeds):
-                tag = f"{name}/{noise}" + (f"/{k}" if k else "")  # the seeds wtrack eval --seeds draws
-                sc = render(name, placements, spec.frames, cam, NoiseModel.named(noise), seed=zlib.crc32(tag.encode()))
+            for k in range(seeds):  # the draws wtrack eval --seeds makes
+                sc = render(name, placements, spec.frames, cam, NoiseModel.named(noise), seed=seed_of(name, noise, k))
                 camera, focal = scene_camera_as_given(sc.camera, camera_info)
                 stature = float(np.mean(list(sc.sizes.values())))
                 t = time.perf_counter()

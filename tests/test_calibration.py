@@ -180,9 +180,7 @@ def test_dancers_and_kickers_leaning_in_place_do_not_tilt_the_floor(name):
     convergence cue (poses: 20.6° for 7°), and the horizon cue, searched within ±12° of it among its inliers, did not
     correct it (pitch 13.6° / 6.2° off, camera height +74% / +48%). Searched over every pitch and read from every
     sample, the horizon cue sets the pitch within 3° (now 1.7° / 1.6°)."""
-    import zlib
-
-    from wtrack.eval.runner import SCENES
+    from wtrack.eval.runner import SCENES, seed_of
     from wtrack.eval.scenes import NoiseModel, render
 
     from .conftest import shared_path
@@ -190,7 +188,7 @@ def test_dancers_and_kickers_leaning_in_place_do_not_tilt_the_floor(name):
     spec = SCENES[name]
     placements, camera = spec.build(shared_path("data/mocap").parent.parent, spec.frames)
     scene = render(name, placements, spec.frames, camera, NoiseModel.named("realistic"),
-                   seed=zlib.crc32(f"{name}/realistic".encode()))  # fmt: skip
+                   seed=seed_of(name, "realistic"))  # fmt: skip
     stature = float(np.mean(list(scene.sizes.values())))
     est = calibrate(scene.frames, _intrinsics(camera), LayoutRoles.build(load_skeleton(), "body25"), stature,
                     with_uncertainty=False)  # fmt: skip
@@ -225,9 +223,7 @@ def test_online_self_calibration_behind_a_kicking_person():
     noise) tracked with only the intrinsics: the two people's axes stand in one band of columns, so the pitch comes
     from their two distances. With the tracker's unmatched detections lumped into one "person" and two people too
     few for a between-person drift, the online estimate was pitched +5.9° off (camera height +29%)."""
-    import zlib
-
-    from wtrack.eval.runner import SCENES
+    from wtrack.eval.runner import SCENES, seed_of
     from wtrack.eval.scenes import NoiseModel, render
 
     from .conftest import shared_path
@@ -235,7 +231,7 @@ def test_online_self_calibration_behind_a_kicking_person():
     spec = SCENES["occlude"]
     placements, camera = spec.build(shared_path("data/mocap").parent.parent, spec.frames)
     scene = render("occlude", placements, spec.frames, camera, NoiseModel.named("realistic"),
-                   seed=zlib.crc32(b"occlude/realistic"))  # fmt: skip
+                   seed=seed_of("occlude", "realistic"))  # fmt: skip
     stature = float(np.mean(list(scene.sizes.values())))
     tr = Tracker(_intrinsics(camera), TrackerConfig(population_height=stature), layout=scene.layout)
     for det in scene.frames:
@@ -274,9 +270,7 @@ def test_a_focal_length_the_cues_agree_on_over_a_wide_range_is_not_estimated():
     """wtrack eval's hide scene (a walker passing behind a nearer person, 60° lens) told only the image size: the
     convergence and horizon cues agree within 0.3° for every lens from 40° to 65°, so the people seen cannot tell
     the focal length; the estimate says so and keeps the given one (it took the minimum, a 38° lens: +60%)."""
-    import zlib
-
-    from wtrack.eval.runner import SCENES, scene_camera_as_given
+    from wtrack.eval.runner import SCENES, scene_camera_as_given, seed_of
     from wtrack.eval.scenes import NoiseModel, render
 
     from .conftest import shared_path
@@ -284,7 +278,7 @@ def test_a_focal_length_the_cues_agree_on_over_a_wide_range_is_not_estimated():
     spec = SCENES["hide"]
     placements, camera = spec.build(shared_path("data/mocap").parent.parent, spec.frames)
     scene = render("hide", placements, spec.frames, camera, NoiseModel.named("realistic"),
-                   seed=zlib.crc32(b"hide/realistic"))  # fmt: skip
+                   seed=seed_of("hide", "realistic"))  # fmt: skip
     given, _ = scene_camera_as_given(scene.camera, "size")
     est = calibrate(scene.frames, given, LayoutRoles.build(load_skeleton(), "body25"), 1.6, estimate_focal=True,
                     with_uncertainty=False)  # fmt: skip
