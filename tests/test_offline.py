@@ -6,6 +6,7 @@ import numpy as np
 
 from wtrack import Tracker, TrackerConfig
 from wtrack.offline import ObservationLog, _acceleration_targets, refine
+from wtrack.skeleton import load_skeleton
 from wtrack.synth import EVAL_JOINTS, PersonSpec, make_scene
 
 
@@ -138,3 +139,123 @@ def test_a_re_identified_track_is_refined_piece_by_piece():
     before = [f for f in range(len(online)) if online[f] and f < 30][-1]
     step = np.linalg.norm(refined[before][0].joints_cam[0] - online[before][0].joints_cam[0])
     assert step < 0.1, step
+
+
+def test_mirrored_limbs_negate_a_segment_along_the_viewing_ray():
+    """Each limb's alternatives (joint limits lifted, so nothing is clipped): the upper segment's direction is its
+    mirror in depth, the lower segment follows it rigidly or (the twist) keeps the upper in place, and no joint
+    outside the limb moves; segments lying in the image plane are marked as giving no alternative."""
+    import dataclasses
+
+    from wtrack.limbs import limb_chains, mirrored_limbs
+
+    skel = load_skeleton()
+    free = dataclasses.replace(skel, dof_lower=np.full(skel.dof_count, -1e4), dof_upper=np.full(skel.dof_count, 1e4))
+    chains = limb_chains(free)
+    names = [(free.joint_names[j], free.joint_names[c], free.joint_names[g]) for j, c, g in chains]
+    assert names == [("l_shoulder", "l_elbow", "l_wrist"), ("r_shoulder", "r_elbow", "r_wrist"),
+                     ("l_hip", "l_knee", "l_ankle"), ("r_hip", "r_knee", "r_ankle")]  # fmt: skip
+    rng = np.random.default_rng(0)
+    n = 6
+    dof = np.zeros((n, free.dof_count))
+    dof[:, 2] = 4.0
+    dof[:, 3:54] = rng.uniform(-0.6, 0.6, (n, 51))
+    base = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    size = np.full(n, 1.7)
+    alts, deep = mirrored_limbs(free, dof, size, base, chains)
+    assert alts.shape == (n, 12, free.dof_count) and deep.shape == (n, 12)
+    pos, _ = free.forward_kinematics(dof, size, base)
+
+    def unit(v):
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+    def mirror(v, at):
+        r = unit(at)
+        return v - 2 * np.sum(v * r, -1, keepdims=True) * r
+
+    for i, (j, c, g) in enumerate(chains):
+        limb = {c, g} | {k for k in range(free.joint_count) if _descends(free, k, c)}
+        others = [k for k in range(free.joint_count) if k not in limb]
+        up0, lo0 = unit(pos[:, c] - pos[:, j]), unit(pos[:, g] - pos[:, c])
+        for k in range(3):
+            p, _ = free.forward_kinematics(alts[:, 3 * i + k], size, base)
+            np.testing.assert_allclose(p[:, others], pos[:, others], atol=1e-9)
+            up = unit(p[:, c] - p[:, j])
+            if k != 1:  # the upper segment mirrored (the lower rigidly with it, or twisted toward its own mirror)
+                np.testing.assert_allclose(up, mirror(up0, pos[:, j]), atol=1e-6)
+            else:  # the twist: the elbow or knee stays, the lower segment turns toward its mirror
+                np.testing.assert_allclose(p[:, c], pos[:, c], atol=1e-9)
+                lo = unit(p[:, g] - p[:, c])
+                want = mirror(lo0, pos[:, c])
+                assert np.all(np.sum(lo * want, -1) >= np.sum(lo0 * want, -1) - 1e-9)
+    # A segment in the image plane (the camera looks along z: the arm along x) is its own mirror.
+    flat = np.zeros((1, free.dof_count))
+    flat[0, 2] = 4.0
+    _, deep = mirrored_limbs(free, flat, size[:1], base[:1], chains)
+    assert not deep[0, :3].any()
+
+
+def _descends(skel, k: int, a: int) -> bool:
+    while k >= 0:
+        if k == a:
+            return True
+        k = int(skel.joint_parent[k])
+    return False
+
+
+def test_an_arm_fitted_mirrored_in_depth_is_flipped_back_offline():
+    """The online fits of a walker coming toward the camera with the left upper arm mirrored in depth (as a local
+    solve that took the wrong sign keeps it): the refinement's limb alternatives find the arm again; without them
+    the sweeps leave it where it was."""
+    from wtrack.limbs import limb_chains, mirrored_limbs
+    from wtrack.offline import OfflineSettings
+
+    scene = make_scene([PersonSpec(1.75, (0.3, 7.5), (-0.2, 3.5), motion="walk")], 40, layout="body25",
+                       noise_px=1.0, seed=3)  # fmt: skip
+    tr, states = _track(scene, TrackerConfig())
+    log = tr.observation_log
+    skel = tr.skeleton
+    chains = limb_chains(skel)
+    keys = sorted(log.fit)
+    g = log.geometry_at(*keys[0])
+    fits = np.array([log.fit[k] for k in keys], dtype=np.float64)
+    wrong, _ = mirrored_limbs(skel, fits, np.full(len(fits), g.size), np.tile(g.base, (len(fits), 1)), chains)
+    bad = ObservationLog(obs=dict(log.obs), geometry=log.geometry, fit=dict(log.fit))
+    for k, pose in zip(keys, wrong[:, 0], strict=True):  # limb 0 (the left arm), its upper segment mirrored
+        bad.fit[k] = pose.astype(np.float32)
+    arm = [skel.joint_index("l_elbow"), skel.joint_index("l_wrist")]
+
+    def arm_error(refined):
+        e = []
+        for f, frame in enumerate(refined):
+            for s in frame:
+                if s.detection >= 0:
+                    gt = scene.truth_joints[f][scene.truth_ids[f][s.detection]]
+                    e.append(np.linalg.norm((s.joints_cam[arm] - s.joints_cam[0]) - (gt[arm] - gt[0]), axis=1).mean())
+        return float(np.mean(e)) * 1e3
+
+    clean = arm_error(refine(tr, states, log, OfflineSettings(limb_flips=False)))
+    kept = arm_error(refine(tr, states, bad, OfflineSettings(limb_flips=False)))
+    flipped = arm_error(refine(tr, states, bad))
+    assert kept > clean + 30.0, (clean, kept)  # the test means something: the mirrored arm is far off
+    assert flipped < clean + 10.0 and flipped < kept - 30.0, (clean, kept, flipped)
+
+
+def test_the_limb_alternatives_euler_conversions_are_scipys():
+    """The limbs' rotation helpers (NumPy, for per-frame use online) agree with SciPy's intrinsic Euler sequences
+    and rotation vectors for every axis order."""
+    from scipy.spatial.transform import Rotation
+
+    from wtrack.limbs import _euler_angles, _euler_matrix, _rodrigues
+
+    rng = np.random.default_rng(1)
+    for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
+        angles = rng.uniform(-1.5, 1.5, (40, 3))
+        m = _euler_matrix(order, angles)
+        np.testing.assert_allclose(m, Rotation.from_euler(order, angles).as_matrix(), atol=1e-12)
+        np.testing.assert_allclose(_euler_angles(order, m), angles, atol=1e-9)
+    axis = rng.normal(size=(8, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = rng.uniform(-3.0, 3.0, 8)
+    np.testing.assert_allclose(_rodrigues(axis, angle), Rotation.from_rotvec(axis * angle[:, None]).as_matrix(),
+                               atol=1e-12)  # fmt: skip

@@ -15,6 +15,12 @@ t ≡ c (mod 3) of every track at once — one batched launch over persons × fr
 for c = 0, 1, 2. Each solve is the online solver itself with the motion target θ̂_t and weight set to the exact
 minimiser of the acceleration terms that involve θ_t (``smooth_w`` = λ·c_t, ``dof_pred`` = m_t).
 
+Before the sweeps, every observed frame is also solved from its arms and legs mirrored in depth
+(:mod:`wtrack.limbs`): both signs of a limb project alike and a local solve never crosses from one to the other, so
+a limb the online fit took with the wrong sign stays wrong through any amount of smoothing. Per track, a Viterbi
+choice over its frames (one alternative or none per frame, a cost per change) takes the mirror where the frames
+agree it explains them better.
+
 Use: give the tracker an :class:`ObservationLog` before tracking (``tracker.observation_log = ObservationLog()``,
 or ``wtrack track --offline``), then :func:`refine` the states it produced.
 """
@@ -27,6 +33,7 @@ import numpy as np
 
 from .kernels import DofKind, forward_kinematics, make_data, make_scratch, project_keypoints, solve
 from .kernels.solve import choose_implementation
+from .limbs import limb_chains, mirrored_limbs
 from .types import PersonState, TrackStatus
 
 
@@ -89,8 +96,10 @@ class OfflineSettings:
     """λ of the root's translation (times its smoothness weight, 1/(0.1 m)²): lower than the joints' because the
     fit pins the root only weakly (a shift moves every keypoint alike, against σ-wide robust fit terms), so a large
     weight would let the motion term override where the person is."""
-    sweeps: int = 8
-    """Gauss–Seidel sweeps (each solves every frame once)."""
+    sweeps: int = 12
+    """Gauss–Seidel sweeps (each solves every frame once). 8 → 12 on wtrack eval (15 scenes, realistic noise, one
+    draw, no limb flips): MPJPE 64.1 → 63.7 mm, acceleration error 7.7 → 7.1 mm/frame² (the sweeps had not
+    converged: a frame's neighbours move after it)."""
     iterations: int = 6
     """Solver iterations per frame and sweep (warm-started from the previous sweep)."""
     chunk: int = 8192
@@ -98,6 +107,20 @@ class OfflineSettings:
     sigma_anneal: float = 4.0
     """Each solve starts with the fit term's σ this many times wider (narrowing to σ, as for a new track): the
     Welsch fit term is blind to keypoints many σ away, such as those of a track that lagged behind its person."""
+    limb_flips: bool = True
+    """Before the sweeps, every observed frame is solved again from its limbs mirrored in depth
+    (:mod:`wtrack.limbs`: each arm and leg's upper segment, lower segment, both) and takes the best that explains
+    the frame clearly better (``flip_margin``): a local solve never crosses from one depth sign to the other."""
+    flip_margin: float = 0.005
+    """A mirrored limb replaces the frame's pose when its energy (fit, priors, no motion term) is larger by this
+    fraction of Σw than the pose's own, solved alike."""
+    flip_rounds: int = 1
+    """How often the limbs are tried: before the first sweep and then evenly between sweeps (a second round starts
+    from poses the motion term has made consistent, and finds a second limb flipped in the same frames)."""
+    flip_switch: float = 0.02
+    """What a change of choice from one frame to the next costs (fraction of Σw): the choice is made per track
+    over all its frames at once, so a run of frames that each prefer the mirror a little outweighs one that
+    prefers it a lot."""
 
 
 def _acceleration_targets(theta: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -115,6 +138,26 @@ def _acceleration_targets(theta: np.ndarray, t: np.ndarray) -> tuple[np.ndarray,
         acc += np.where(ok[:, None], -a * r, 0.0)
     m = np.where(c[:, None] > 0, acc / np.maximum(c, 1e-12)[:, None], theta[t])
     return c, m
+
+
+def _piecewise_choice(gain: np.ndarray, switch: float) -> np.ndarray:
+    """The variant per frame [T] maximising Σ_t gain[t, v_t] − switch · #(v_t ≠ v_{t−1}) (Viterbi; ``gain`` [T, V]):
+    a limb's depth sign changes only where the frames after the change agree on it, not on one frame's noise."""
+    T, V = gain.shape
+    if T == 0:
+        return np.zeros(0, dtype=np.int64)
+    score = gain[0].copy()
+    back = np.zeros((T, V), dtype=np.int64)
+    for t in range(1, T):
+        stay = score
+        move = score.max() - switch
+        back[t] = np.where(stay >= move, np.arange(V), score.argmax())
+        score = np.maximum(stay, move) + gain[t]
+    out = np.empty(T, dtype=np.int64)
+    out[-1] = score.argmax()
+    for t in range(T - 1, 0, -1):
+        out[t - 1] = back[t, out[t]]
+    return out
 
 
 def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
@@ -197,8 +240,12 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                 (inp.obs_px, obs), (inp.obs_w, w), (inp.sigma, sigma),
                 (inp.sigma_start, sigma * s.sigma_anneal))  # fmt: skip
 
-    def run(idx: np.ndarray, smooth: np.ndarray | None, target: np.ndarray | None) -> None:
-        """Solve (or, without a target, only evaluate FK and projection of) slots ``idx`` in chunks."""
+    def run(idx: np.ndarray, smooth: np.ndarray | None, target: np.ndarray | None,
+            start: np.ndarray | None = None) -> np.ndarray | None:  # fmt: skip
+        """Solve (or, without a target, only evaluate FK and projection of) slots ``idx`` in chunks, into theta.
+        With ``start`` (poses [len(idx), D], a slot may be listed more than once), solve from it without a motion
+        term and return each row's energy instead, theta untouched and the solutions in ``start``."""
+        energy = np.zeros(len(idx)) if start is not None else None
         for a in range(0, len(idx), C):
             part = idx[a : a + C]
             n = len(part)
@@ -209,6 +256,15 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             active = np.zeros(C, dtype=np.int32)
             active[:n] = 1
             inp.active.assign(active)
+            if start is not None:
+                first_pose = np.concatenate([start[a : a + n], theta[pad]]).astype(np.float32)
+                data.dof.assign(first_pose)
+                inp.smooth_w.zero_()
+                inp.dof_pred.assign(first_pose)
+                solve(model, data, params, scratch)
+                start[a : a + n] = data.dof.numpy()[:n]
+                energy[a : a + n] = data.energy.numpy()[:n]
+                continue
             data.dof.assign(theta[rows_].astype(np.float32))
             if target is None:
                 forward_kinematics(model, data)
@@ -220,11 +276,45 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             inp.dof_pred.assign(target[rows_].astype(np.float32))
             solve(model, data, params, scratch)
             theta[part] = data.dof.numpy()[:n]
+        return energy
 
+    chains = limb_chains(skel) if s.limb_flips else []
+    seen = np.flatnonzero(w.sum(1) > 0)
+    sizes = np.array([rows[i][2].size for i in slot_track[seen]])
+
+    def flip_limbs() -> None:
+        """Each observed frame solved from its own pose and from every mirrored limb, all alike (no motion term);
+        per track piece, the choice that explains its frames best with few changes replaces the poses."""
+        alts, deep = mirrored_limbs(skel, theta[seen], sizes, base[seen], chains)  # [n, A, D], [n, A]
+        starts = np.concatenate([theta[seen][:, None], alts], axis=1)  # variant 0: the pose itself
+        V = starts.shape[1]
+        solve_it = np.concatenate([np.ones((len(seen), 1), dtype=bool), deep], axis=1).ravel()
+        flat = starts.reshape(-1, D).copy()
+        e = np.full(len(flat), -np.inf)
+        part = flat[solve_it]
+        e[solve_it] = run(np.repeat(seen, V)[solve_it], None, None, start=part)
+        flat[solve_it] = part
+        e = e.reshape(-1, V)
+        e = np.where(np.isfinite(e), e, e[:, :1])  # a segment near the image plane: its mirror is the pose itself
+        gain = (e - e[:, :1]) / np.maximum(w[seen].sum(1), 1e-9)[:, None]  # per Σw, against the pose's own
+        gain[:, 1:] -= s.flip_margin
+        pick = np.zeros(len(seen), dtype=np.int64)
+        for i in range(len(rows)):  # per track piece, its observed frames in order
+            at = np.flatnonzero(slot_track[seen] == i)
+            pick[at] = _piecewise_choice(gain[at], s.flip_switch)
+        better = pick > 0
+        chosen = flat.reshape(-1, V, D)[np.flatnonzero(better), pick[better]]
+        chosen[:, scale] = theta[seen[better]][:, scale]  # the person's one set of segment lengths is kept
+        theta[seen[better]] = chosen
+
+    rounds = max(1, s.flip_rounds) if chains else 0
+    flip_before = {k * s.sweeps // rounds for k in range(rounds)}  # the sweeps a round of limb flips precedes
     total = s.sweeps * 3
     done = 0
     alpha = s.weight_translation / s.weight
-    for _ in range(s.sweeps):
+    for sweep in range(s.sweeps):
+        if sweep in flip_before:
+            flip_limbs()
         for colour in range(3):
             active = (slot_t % 3) == colour
             c = np.zeros(N)
