@@ -409,7 +409,7 @@ def test_a_limb_locked_in_the_wrong_depth_is_recovered():
                        seed=3)  # fmt: skip
     err = {}
     for on in (True, False):
-        tr = Tracker(scene.camera, TrackerConfig(recover_locked=on), layout=scene.layout)
+        tr = Tracker(scene.camera, TrackerConfig(recover_locked=on, limb_checks=0), layout=scene.layout)
         hip = tr.skeleton.dof_names.index("l_hip.rx")
         out = []
         for f, det in enumerate(scene.frames):
@@ -547,3 +547,36 @@ def test_the_stature_prior_keeps_the_segment_scales_from_growing_the_person():
     scale = np.flatnonzero(tracker._scale_dofs)
     g = tracker.skeleton.stature_gradient
     np.testing.assert_allclose(prec[0][np.ix_(scale, scale)], 10.0 * np.outer(g, g), rtol=1e-5, atol=1e-6)
+
+
+def test_a_limb_fitted_mirrored_in_depth_is_flipped_back_by_the_limb_checks():
+    """A person waving with the right arm raised, half turned from the camera, whose forearm the fit holds mirrored
+    in depth from frame 20 on (the track's state mirrored, as a solve that took the wrong sign keeps it): the
+    periodic limb checks find the forearm again; without them the track keeps the mirrored one."""
+    from wtrack.limbs import limb_chains, mirrored_limbs
+
+    scene = make_scene([PersonSpec(1.75, (0.2, 4.5), (0.2, 4.5), motion="wave", facing=-0.6)], 70, layout="body25",
+                       noise_px=1.0, seed=3)  # fmt: skip
+    arm = [scene.skeleton.joint_index("r_elbow"), scene.skeleton.joint_index("r_wrist")]
+
+    def arm_error(checks: int, corrupt: bool) -> tuple[float, int]:
+        tr = Tracker(scene.camera, TrackerConfig(limb_checks=checks, output_filter=False), layout=scene.layout)
+        errors = []
+        for f, det in enumerate(scene.frames):
+            if corrupt and f == 20:
+                sl = tr.slots
+                s = int(np.flatnonzero(sl.id >= 0)[0])
+                for hist in (sl.hist1, sl.hist2):
+                    alt, _ = mirrored_limbs(tr.skeleton, hist[s : s + 1], sl.size[s : s + 1], sl.base[s : s + 1],
+                                            limb_chains(tr.skeleton))  # fmt: skip
+                    hist[s] = alt[0, 4]  # limb 1 (the right arm): its lower segment mirrored
+            for st in tr.update(det):
+                if st.detection >= 0 and f >= 45:
+                    gt = scene.truth_joints[f][scene.truth_ids[f][st.detection]]
+                    est = st.joints_cam
+                    errors.append(np.linalg.norm((est[arm] - est[0]) - (gt[arm] - gt[0]), axis=1).mean() * 1e3)
+        return float(np.mean(errors)), tr.limb_flips
+
+    (clean, _), (kept, _), (checked, flips) = arm_error(10, False), arm_error(0, True), arm_error(10, True)
+    assert kept > clean + 50.0, (clean, kept)  # the test means something: the mirrored forearm stays far off
+    assert checked < clean + 10.0 and flips >= 1, (clean, kept, checked, flips)

@@ -46,6 +46,15 @@ class TrackerConfig:
     ``LOCK_FRAMES`` frames (a limb stuck in the wrong depth, which the Welsch term then no longer pulls), solve it
     again from its prediction with σ annealed in a spare slot of the same launch and keep the better fit (fit,
     priors and smoothness alike)."""
+    limb_checks: int = 0
+    """Every this many frames (about), each confirmed track's arms and legs are solved again in spare slots from the
+    prediction with the limb mirrored in depth (its upper segment, its lower, both; the motion term toward the
+    prediction mirrored alike), one (track, limb) pair a frame in turn (less often where there are more pairs: the
+    cost stays three solves a frame), and a mirror that explains the frame clearly better is taken: a local solve
+    never crosses from one depth sign of a limb to the other. 0 (the default) turns it off: on wtrack eval (three
+    noise draws) 10 gave MPJPE 60.5 / 69.8 / 81.7 → 59.7 / 69.8 / 83.1 mm at low / realistic / heavy noise, a
+    squatting person's thighs taken mirrored (75 → 93 mm); the offline refinement's choice over all frames
+    (``OfflineSettings.limb_flips``) is what holds."""
     adapt_segments: bool = True
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table
@@ -273,6 +282,7 @@ class TrackerConfig:
             pose_prior="none",
             pose_hypotheses=False,
             recover_locked=False,
+            limb_checks=0,
             adapt_segments=False,
             velocity_damping=1.0,
             alpha=0.5,

@@ -38,6 +38,7 @@ from .camera import Camera
 from .config import TrackerConfig
 from .kernels import Data, DofKind, SolveParams, make_data
 from .launch import Launcher, Transfer
+from .limbs import limb_chains, mirrored_limbs
 from .model import (
     config_prior,
     config_stature_prior,
@@ -99,6 +100,9 @@ class Frame:
         hypotheses: (track's slot, spare slot solving it from another start), [n, 2]: new tracks' start hypotheses,
             then the locked tracks' recovery solves.
         recovering: the locked tracks' slots among them, [r].
+        margins: each hypothesis' margin, the fraction of Σw by which its energy must exceed the track's, [n].
+        limb_prev: for the limb checks' spare slots (the last rows of ``hypotheses``), the track's previous pose with
+            the same limb mirrored [m, rad], [l, D]: the motion history of a track that takes the mirrored limb.
         obs, w: the keypoints [px] and confidences each slot is fitted to, [S, K, 2] and [S, K].
         sigma: the fit term's σ of each slot [px], [S].
         confirmed: slots whose tentative track was confirmed this frame under a new id, [S] bool.
@@ -115,6 +119,8 @@ class Frame:
     revived: np.ndarray | None = None
     hypotheses: np.ndarray | None = None
     recovering: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    margins: np.ndarray | None = None
+    limb_prev: np.ndarray | None = None
     obs: np.ndarray | None = None
     w: np.ndarray | None = None
     sigma: np.ndarray | None = None
@@ -155,6 +161,10 @@ detector."""
 
 HYPOTHESIS_MARGIN = 0.05
 """A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
+
+LIMB_MARGIN = 0.01
+"""A limb check's mirrored limb replaces a track's fit when its E is larger by this fraction of Σw (the offline
+refinement's choice, measured there)."""
 
 LOCK_SIGMAS = 2.0
 """A keypoint whose residual exceeds this many σ is outside the robust fit term's reach (its pull is e⁻⁴ ≈ 2%)."""
@@ -297,6 +307,7 @@ class Tracker:
         )
         self._contact = contact_keypoints(self.skeleton, layout)
         self._hyp_poses = hypothesis_poses(self.skeleton)
+        self._limbs = limb_chains(self.skeleton)
         # A locked track is solved again with the bent start's hips and knees: a thigh mirrored in depth is out of the
         # solver's reach from where it is (it would have to swing through the image plane); the trunk's bend added to
         # them changed nothing on wtrack eval.
@@ -348,6 +359,9 @@ class Tracker:
         self._ids_issued = 0
         self._keys_issued = 0
         self.recoveries = 0
+        self.limb_flips = 0
+        self._limb_turn = -1  # the last (track, limb) pair checked, in turn (see _limb_checks)
+        """Tracks that took a mirrored limb from a limb check (see ``TrackerConfig.limb_checks``)."""
         """How many times a locked track's fit was replaced by its recovery solve (see ``_recovery``)."""
         self._scores: deque[float] = deque(maxlen=300)  # scores of candidates matched to confirmed tracks
         self._score_scale = 1.0
@@ -402,6 +416,7 @@ class Tracker:
         self.slots.tentative[:] = False
         self.slots.out_id[:] = -1
         self.frame = 0
+        self._limb_turn = -1
 
     @property
     def track_count(self) -> int:
@@ -480,7 +495,10 @@ class Tracker:
         new = np.array(self._spawn(cand, unmatched), dtype=np.int64).reshape(-1, 2)
         hyp = self._hypotheses(new)
         rec = self._recovery(matches, frame.pred, len(hyp))
-        hyp = np.concatenate([hyp, rec]) if len(rec) else hyp
+        limb, frame.limb_prev = self._limb_checks(matches, frame.pred, len(hyp) + len(rec))
+        frame.margins = np.concatenate([np.full(len(hyp) + len(rec), HYPOTHESIS_MARGIN),
+                                        np.full(len(limb), LIMB_MARGIN)])  # fmt: skip
+        hyp = np.concatenate([hyp, rec, limb])
         new = np.concatenate([new, hyp[:, [1, 2]]]) if len(hyp) else new
         frame.hypotheses = hyp[:, :2]
         frame.recovering = rec[:, 0]
@@ -513,6 +531,8 @@ class Tracker:
         sigma_start = np.where(anneal, sigma * cfg.sigma_anneal_new, sigma)
         if len(rec):
             sigma_start[rec[:, 1]] = sigma[rec[:, 1]] * RECOVERY_ANNEAL
+        if len(limb):  # a mirrored limb is solved in its own basin: the narrow σ the track has
+            sigma_start[limb[:, 1]] = sigma[limb[:, 1]]
         smooth = np.where(self.slots.hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(fresh[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
         toward = start.copy()  # what the smoothness pulls toward: the prediction, a new track's start
@@ -539,13 +559,17 @@ class Tracker:
         dof, joints, kp, energy, quats = (a.astype(np.float64) for a in self.transfer.get(
             d.dof, d.kin.joint_pos, d.kp_px, d.energy, d.kin.joint_rot))  # fmt: skip
         switched = []
+        limb_won: dict[int, int] = {}  # track slot → its winning limb check's row
         if frame.hypotheses is not None and len(frame.hypotheses):
             # A new track keeps whichever start explained its keypoints best; the hypothesis slots are free again.
             wsum = frame.w.sum(1)
-            for s_, h in frame.hypotheses:
+            limb_from = len(frame.hypotheses) - len(frame.limb_prev)
+            for row, (s_, h) in enumerate(frame.hypotheses):
                 # Only a clearly better fit wins: where both explain the keypoints alike the depth is truly
                 # ambiguous, and the standing start is the likelier (measured on wtrack eval).
-                if energy[h] > energy[s_] + HYPOTHESIS_MARGIN * wsum[s_]:
+                if energy[h] > energy[s_] + frame.margins[row] * wsum[s_]:
+                    if row >= limb_from:
+                        limb_won[s_] = row - limb_from
                     dof[s_], joints[s_], kp[s_], energy[s_], quats[s_] = dof[h], joints[h], kp[h], energy[h], quats[h]
                     switched.append(s_)
                     if not np.array_equal(sl.base[s_], sl.base[h]):  # the turned start: its pose is about its base
@@ -573,6 +597,12 @@ class Tracker:
                                            sl.hist1[newly_lost, 0:3] - sl.hist2[newly_lost, 0:3], 0.0)  # fmt: skip
         sl.hist2 = np.where(solve[:, None] | lost[:, None], sl.hist1, sl.hist2)
         sl.hist1 = np.where(solve[:, None], dof, np.where(lost[:, None], frame.pred, sl.hist1))
+        if limb_won:
+            # A track that took a mirrored limb moves on as if it had always held it: its previous pose mirrored
+            # alike, so that the prediction carries its velocity, not the jump.
+            won = np.array(list(limb_won), dtype=np.int64)
+            sl.hist2[won] = frame.limb_prev[list(limb_won.values())]
+            self.limb_flips += len(won)
         if len(frame.recovering):
             # A track recovered from a locked fit moved by the jump out of its wrong minimum, not by its motion: it
             # predicts no velocity from it.
@@ -1137,6 +1167,44 @@ class Tracker:
             pose, dofs = self._recovery_start
             sl.hist1[np.ix_(h, dofs)] = pose[dofs]
         return np.stack([s, h, rows[:, 1]], axis=1).astype(np.int64)
+
+    def _limb_checks(self, matches: np.ndarray, pred: np.ndarray, taken: int) -> tuple[np.ndarray, np.ndarray]:
+        """Spare slots that solve one confirmed track (matched this frame) from its prediction with one limb mirrored
+        in depth (:mod:`wtrack.limbs`: the upper segment, the lower, both): rows (track slot, spare slot, candidate)
+        [n, 3], and the track's previous pose mirrored alike [n, D].
+
+        A limb the local solve fitted with the wrong sign in depth stays there (both signs project alike). The
+        mirrored start's motion term pulls toward the prediction mirrored alike, so fit, priors and smoothness weigh
+        the two histories evenly; ``finish`` keeps the mirror where it is clearly better (LIMB_MARGIN). One
+        (track, limb) pair a frame at most, in turn, each about every ``limb_checks`` frames where there are fewer
+        pairs than that: the cost stays three solves a frame however many people are tracked."""
+        cfg, sl = self.config, self.slots
+        none = np.zeros((0, 3), dtype=np.int64), np.zeros((0, self.skeleton.dof_count))
+        if cfg.limb_checks <= 0 or not len(matches) or not self._limbs:
+            return none
+        rows = matches[~sl.tentative[matches[:, 0]] & (sl.hist_n[matches[:, 0]] >= 2)]
+        pairs = len(rows) * len(self._limbs)
+        if not pairs or self.frame % max(1, cfg.limb_checks // pairs):
+            return none
+        self._limb_turn = (self._limb_turn + 1) % pairs
+        row, limb = rows[self._limb_turn // len(self._limbs)], self._limb_turn % len(self._limbs)
+        s = row[:1]
+        both, deep = mirrored_limbs(self.skeleton, np.concatenate([pred[s], sl.hist1[s]]), np.tile(sl.size[s], 2),
+                                    np.tile(sl.base[s], (2, 1)), self._limbs[limb : limb + 1])  # fmt: skip
+        v = np.flatnonzero(deep[0])
+        free = sl.free()[taken:]
+        if len(free) < len(v) and not self._shared:
+            self._grow(self.capacity + len(v) - len(free))
+            free = sl.free()[taken:]
+        v = v[: len(free)]
+        if not len(v):
+            return none
+        h = free[: len(v)]
+        self._copy_geometry(h, s[0])
+        sl.hist_n[h] = sl.hist_n[s[0]]
+        sl.seg_frames[h], sl.seg_typical[h] = sl.seg_frames[s[0]], sl.seg_typical[s[0]]
+        sl.hist1[h] = both[0, v]
+        return np.stack([np.full(len(v), s[0]), h, np.full(len(v), row[1])], axis=1).astype(np.int64), both[1, v]
 
     def _copy_geometry(self, dst, src) -> None:
         """Give spare slots ``dst`` the person geometry (size, rest pose, bone and keypoint offsets, foot heights) of
