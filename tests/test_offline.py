@@ -259,3 +259,19 @@ def test_the_limb_alternatives_euler_conversions_are_scipys():
     angle = rng.uniform(-3.0, 3.0, 8)
     np.testing.assert_allclose(_rodrigues(axis, angle), Rotation.from_rotvec(axis * angle[:, None]).as_matrix(),
                                atol=1e-12)  # fmt: skip
+
+
+def test_offline_progress_counts_the_limb_alternatives_and_ends_at_its_total():
+    """The progress callback counts the round of limb alternatives as well as the sweeps, rises and ends exactly at
+    the total that ``progress_units`` gives the progress bar; with the limbs off the total is the sweeps' alone."""
+    from wtrack.offline import OfflineSettings, progress_units
+
+    scene = make_scene([PersonSpec(1.7, (-1.0, 5.0), (1.0, 5.0), motion="walk")], 12, layout="body25", seed=2)
+    tr, states = _track(scene, TrackerConfig())
+    for settings in (OfflineSettings(sweeps=2), OfflineSettings(sweeps=2, limb_flips=False)):
+        calls: list[tuple[int, int]] = []
+        refine(tr, states, tr.observation_log, settings, progress=lambda done, total, c=calls: c.append((done, total)))
+        total = progress_units(settings, tr.skeleton)
+        assert [t for _, t in calls] == [total] * len(calls)
+        assert calls[-1][0] == total and all(a < b for (a, _), (b, _) in zip(calls, calls[1:], strict=False))
+        assert (total > 2 * 3) == settings.limb_flips

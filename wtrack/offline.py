@@ -123,6 +123,17 @@ class OfflineSettings:
     prefers it a lot."""
 
 
+FLIP_UNITS = 27
+"""A round of limb alternatives counts as this many of the progress bar's units (a colour of a sweep is one): it
+solves every observed frame from up to 13 starts, which took as long as nine sweeps (8 persons, CPU)."""
+
+
+def progress_units(settings: OfflineSettings, skeleton) -> int:
+    """The units :func:`refine` reports progress in for ``settings`` and ``skeleton`` (its ``progress`` total)."""
+    rounds = max(1, settings.flip_rounds) if settings.limb_flips and limb_chains(skeleton) else 0
+    return settings.sweeps * 3 + rounds * FLIP_UNITS
+
+
 def _acceleration_targets(theta: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For frames ``t`` of one track's poses ``theta`` [T, D]: (c_t [n], m_t [n, D]) such that the acceleration
     terms Σ_w ‖θ_{w−1} − 2θ_w + θ_{w+1}‖² that involve θ_t are c_t‖θ_t − m_t‖² + const."""
@@ -168,7 +179,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
 
     Returns states of the same frames and tracks: poses, joints and reprojections refined; tracks' lost frames
     between two matched frames refined by motion alone (still marked lost); everything else unchanged.
-    ``progress(done, total)`` is called after each sweep.
+    ``progress(done, total)`` is called after each sweep and each round of limb alternatives.
     """
     s = settings or OfflineSettings()
     skel, model, cam = tracker.skeleton, tracker.model, tracker.camera
@@ -309,12 +320,17 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
 
     rounds = max(1, s.flip_rounds) if chains else 0
     flip_before = {k * s.sweeps // rounds for k in range(rounds)}  # the sweeps a round of limb flips precedes
-    total = s.sweeps * 3
+    total = progress_units(s, skel)
     done = 0
     alpha = s.weight_translation / s.weight
-    for sweep in range(s.sweeps):
+    for sweep in range(max(s.sweeps, 1 if rounds else 0)):
         if sweep in flip_before:
             flip_limbs()
+            done += FLIP_UNITS
+            if progress is not None:
+                progress(done, total)
+        if sweep >= s.sweeps:  # no sweeps asked for: the limbs alone
+            break
         for colour in range(3):
             active = (slot_t % 3) == colour
             c = np.zeros(N)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .export import PreviewWriter, check_writable, to_bvh, to_gltf, to_json, to_usd
 from .export.common import OutputSet
-from .offline import ObservationLog, OfflineSettings, refine
+from .offline import ObservationLog, OfflineSettings, progress_units, refine
 from .record import Recording
 from .spool import remove_stale_spools
 from .tracker import Tracker
@@ -415,7 +415,8 @@ def run(
 def _refined(tracker: Tracker, rec: Recording, kept: list, settings: OfflineSettings, summary: Summary,
              progress: bool) -> Recording:  # fmt: skip
     """The recording rebuilt from the offline refinement of the kept per-frame states."""
-    bar = Progress(settings.sweeps * 3, enabled=progress, label="refining offline", unit="passes")
+    units = progress_units(settings, tracker.skeleton)
+    bar = Progress(units, enabled=progress, label="refining offline", unit="passes")
     t = time.perf_counter()
     refined = refine(tracker, [st for _, st in kept], tracker.observation_log, settings,
                      progress=lambda done, total: bar.update(done, None))  # fmt: skip

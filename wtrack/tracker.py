@@ -163,8 +163,9 @@ HYPOTHESIS_MARGIN = 0.05
 """A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
 
 LIMB_MARGIN = 0.01
-"""A limb check's mirrored limb replaces a track's fit when its E is larger by this fraction of Σw (the offline
-refinement's choice, measured there)."""
+"""A limb check's mirrored limb replaces a track's fit when its E is larger by this fraction of Σw (six hard scenes
+of wtrack eval at realistic noise, every limb of a track every 10 frames: 0.005 / 0.01 / 0.02 gave MPJPE 84.3 /
+83.6 / 86.1 mm, 87.6 without)."""
 
 LOCK_SIGMAS = 2.0
 """A keypoint whose residual exceeds this many σ is outside the robust fit term's reach (its pull is e⁻⁴ ≈ 2%)."""
@@ -359,10 +360,10 @@ class Tracker:
         self._ids_issued = 0
         self._keys_issued = 0
         self.recoveries = 0
-        self.limb_flips = 0
-        self._limb_turn = -1  # the last (track, limb) pair checked, in turn (see _limb_checks)
-        """Tracks that took a mirrored limb from a limb check (see ``TrackerConfig.limb_checks``)."""
         """How many times a locked track's fit was replaced by its recovery solve (see ``_recovery``)."""
+        self.limb_flips = 0
+        """Tracks that took a mirrored limb from a limb check (see ``TrackerConfig.limb_checks``)."""
+        self._limb_turn = -1  # the last (track, limb) pair checked, in turn (see _limb_checks)
         self._scores: deque[float] = deque(maxlen=300)  # scores of candidates matched to confirmed tracks
         self._score_scale = 1.0
         self._frame_best: deque[float] = deque(maxlen=30)  # each frame's best candidate score
