@@ -96,10 +96,11 @@ class OfflineSettings:
     """λ of the root's translation (times its smoothness weight, 1/(0.1 m)²): lower than the joints' because the
     fit pins the root only weakly (a shift moves every keypoint alike, against σ-wide robust fit terms), so a large
     weight would let the motion term override where the person is."""
-    sweeps: int = 12
-    """Gauss–Seidel sweeps (each solves every frame once). 8 → 12 on wtrack eval (15 scenes, realistic noise, one
-    draw, no limb flips): MPJPE 64.1 → 63.7 mm, acceleration error 7.7 → 7.1 mm/frame² (the sweeps had not
-    converged: a frame's neighbours move after it)."""
+    sweeps: int = 16
+    """Gauss–Seidel sweeps (each solves every frame once); they had not converged at 8 (a frame's neighbours move
+    after it). On wtrack eval (15 scenes): 8 → 12 without the limb alternatives, realistic noise, one draw: MPJPE
+    64.1 → 63.7 mm, acceleration error 7.7 → 7.1 mm/frame²; with them, three draws at low / realistic / heavy
+    noise, 12 → 16: MPJPE 56.0 / 60.8 / 72.6 → 56.0 / 60.6 / 72.2, acceleration 5.9 / 7.5 / 9.1 → 5.7 / 7.1 / 8.5."""
     iterations: int = 6
     """Solver iterations per frame and sweep (warm-started from the previous sweep)."""
     chunk: int = 8192
