@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .skeleton import Skeleton
+from .skeleton import Skeleton, axis_angle_to_matrix
 
 MIN_SEGMENT = 0.1
 """Limbs whose upper segment is shorter than this fraction of the skeleton's rest extent are left out: a foot's
@@ -83,7 +83,7 @@ def _euler_matrix(order: str, angles: np.ndarray) -> np.ndarray:
     """R = R_a(α)·R_b(β)·R_c(γ) for the intrinsic sequence ``order`` (a permutation of "XYZ"), ``angles`` [n, 3]."""
     out = np.broadcast_to(np.eye(3), (len(angles), 3, 3))
     for axis, a in zip(order, angles.T, strict=True):
-        out = out @ _rodrigues(np.broadcast_to(np.eye(3)["XYZ".index(axis)], (len(a), 3)), a)
+        out = out @ axis_angle_to_matrix(np.eye(3)["XYZ".index(axis)], a)
     return out
 
 

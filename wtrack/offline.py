@@ -292,7 +292,9 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
 
     chains = limb_chains(skel) if s.limb_flips else []
     seen = np.flatnonzero(w.sum(1) > 0)
-    sizes = np.array([rows[i][2].size for i in slot_track[seen]])
+    sizes = np.array([g.size for _, _, g in rows])[slot_track[seen]]
+    # Each track piece's observed frames, in order (slots are laid out piece after piece).
+    pieces = np.split(np.arange(len(seen)), np.flatnonzero(np.diff(slot_track[seen])) + 1)
 
     def flip_limbs() -> None:
         """Each observed frame solved from its own pose and from every mirrored limb, all alike (no motion term);
@@ -311,8 +313,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
         gain = (e - e[:, :1]) / np.maximum(w[seen].sum(1), 1e-9)[:, None]  # per Σw, against the pose's own
         gain[:, 1:] -= s.flip_margin
         pick = np.zeros(len(seen), dtype=np.int64)
-        for i in range(len(rows)):  # per track piece, its observed frames in order
-            at = np.flatnonzero(slot_track[seen] == i)
+        for at in pieces:
             pick[at] = _piecewise_choice(gain[at], s.flip_switch)
         better = pick > 0
         chosen = flat.reshape(-1, V, D)[np.flatnonzero(better), pick[better]]

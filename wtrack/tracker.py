@@ -1153,16 +1153,9 @@ class Tracker:
         rows = matches[(sl.locked[matches[:, 0]] >= LOCK_FRAMES) & ~sl.tentative[matches[:, 0]]]
         if not len(rows):
             return np.zeros((0, 3), dtype=np.int64)
-        # The new tracks' hypotheses hold the first ``taken`` free slots; matched slots are never free.
-        free = sl.free()[taken:]
-        if len(free) < len(rows) and not self._shared:
-            self._grow(self.capacity + len(rows) - len(free))
-            free = sl.free()[taken:]
-        rows = rows[: len(free)]
-        s, h = rows[:, 0], free[: len(rows)]
-        self._copy_geometry(h, s)
-        sl.hist_n[h] = sl.hist_n[s]
-        sl.seg_frames[h], sl.seg_typical[h] = sl.seg_frames[s], sl.seg_typical[s]
+        h = self._spare_slots(rows[:, 0], taken)
+        rows = rows[: len(h)]
+        s = rows[:, 0]
         sl.hist1[h] = pred[s]  # the start (plan measures its smoothness against pred[s] itself)
         if self._recovery_start is not None:
             pose, dofs = self._recovery_start
@@ -1193,19 +1186,28 @@ class Tracker:
         both, deep = mirrored_limbs(self.skeleton, np.concatenate([pred[s], sl.hist1[s]]), np.tile(sl.size[s], 2),
                                     np.tile(sl.base[s], (2, 1)), self._limbs[limb : limb + 1])  # fmt: skip
         v = np.flatnonzero(deep[0])
-        free = sl.free()[taken:]
-        if len(free) < len(v) and not self._shared:
-            self._grow(self.capacity + len(v) - len(free))
-            free = sl.free()[taken:]
-        v = v[: len(free)]
+        h = self._spare_slots(np.full(len(v), s[0]), taken)
+        v = v[: len(h)]
         if not len(v):
             return none
-        h = free[: len(v)]
-        self._copy_geometry(h, s[0])
-        sl.hist_n[h] = sl.hist_n[s[0]]
-        sl.seg_frames[h], sl.seg_typical[h] = sl.seg_frames[s[0]], sl.seg_typical[s[0]]
         sl.hist1[h] = both[0, v]
         return np.stack([np.full(len(v), s[0]), h, np.full(len(v), row[1])], axis=1).astype(np.int64), both[1, v]
+
+    def _spare_slots(self, src: np.ndarray, taken: int) -> np.ndarray:
+        """Free slots (after the first ``taken``, which earlier hypotheses hold) to solve tracks ``src`` [n] again
+        from another start, growing the slots where they are short (a batch's fixed slots may give fewer than n):
+        each given its track's geometry, motion-history count and segment evidence. Returns them, [≤ n]."""
+        sl = self.slots
+        free = sl.free()[taken:]  # matched slots are never free
+        if len(free) < len(src) and not self._shared:
+            self._grow(self.capacity + len(src) - len(free))
+            free = sl.free()[taken:]
+        h = free[: len(src)]
+        s = src[: len(h)]
+        self._copy_geometry(h, s)
+        sl.hist_n[h] = sl.hist_n[s]
+        sl.seg_frames[h], sl.seg_typical[h] = sl.seg_frames[s], sl.seg_typical[s]
+        return h
 
     def _copy_geometry(self, dst, src) -> None:
         """Give spare slots ``dst`` the person geometry (size, rest pose, bone and keypoint offsets, foot heights) of
