@@ -141,8 +141,12 @@ def _tiled_kernel_times(device: str, n: int, repeat: int) -> dict:
     tr, model, data = solve_problem(n, device)
     scratch = make_scratch(model, n, device, "tiled")
     solve(model, data, tr.params, scratch)  # load the modules
-    names = {st.evaluate_kernel: "evaluate (FK, cost, acceptance)", st.weighted_rows_kernel: "weighted Jacobian rows",
-             st.normal_solve_kernel: "normal equations + Cholesky"}  # fmt: skip
+    names = {
+        st.prior_sum_kernel: "learned prior sums",
+        st.evaluate_kernel: "evaluate (FK, cost, acceptance)",
+        st.weighted_rows_kernel: "weighted Jacobian rows",
+        st.normal_solve_kernel: "normal equations + Cholesky",
+    }
     acc: dict[str, list[float]] = {k: [] for k in names.values()}
     orig_launch, orig_tiled = wp.launch, wp.launch_tiled
 

@@ -31,6 +31,10 @@ DAMPING_ABS = wp.constant(1.0e-4)
 LAMBDA_MIN = wp.constant(1.0e-5)
 LAMBDA_MAX = wp.constant(1.0e6)
 """Bounds of the relative damping λ: past 1e6 a step is nil anyway, and λ must not overflow over many rejections."""
+CONVERGED_STEP = wp.constant(1.0e-3)
+"""An accepted LM step whose largest DOF change is below this [rad, m], once σ has annealed, ends the solve early."""
+CONVERGED = wp.constant(-1)
+"""``LMScratch.accept`` of a person whose solve has ended early (the tiled kernels skip it until the frame's end)."""
 LAMBDA_DOWN = wp.constant(0.3)
 LAMBDA_UP = wp.constant(5.0)
 
@@ -125,6 +129,18 @@ def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float,
     sc.accept[p] = int(accept)
     sc.sigma_lin[p] = annealed_sigma(it, iterations, s0, s1)
     return int(accept)
+
+
+@wp.func
+def lm_converged(p: int, it: int, iterations: int, accept: int, D: int, sc: LMScratch) -> int:
+    """1 when person p's solve may end after iteration ``it``: σ has annealed and the accepted step just taken
+    moved no DOF by more than CONVERGED_STEP (both implementations stop on this rule, so they agree)."""
+    if accept == 0 or it <= iterations / 2 + 1 or it >= iterations:
+        return 0
+    big = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    for d in range(D):
+        big = wp.max(big, wp.abs(sc.step[p, d]))
+    return int(big < CONVERGED_STEP)
 
 
 @wp.func

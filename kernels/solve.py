@@ -22,7 +22,7 @@ import warp as wp
 
 from .energy import normal_equations, prior_component
 from .fk import fk_person, forward_kinematics
-from .lm import DAMPING_ABS, lm_evaluate, lm_finish
+from .lm import DAMPING_ABS, lm_converged, lm_evaluate, lm_finish
 from .solve_tiled import BLOCK, TILE, evaluate_kernel, normal_solve_kernel, prior_sum_kernel, weighted_rows_kernel
 from .types import Data, Kinematics, LMScratch, Model, ModelArrays, PersonInputs, SolveParams
 
@@ -150,13 +150,8 @@ def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float
                              inputs_in, dof_out, kin_out, sc, 0)  # fmt: skip
         if it == iterations:
             break
-        if use_lm != 0 and accept != 0 and it > iterations / 2 + 1:
-            # Converged: σ has annealed and the step just taken moved no DOF by more than CONVERGED_STEP.
-            big = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
-            for d in range(D):
-                big = wp.max(big, wp.abs(sc.step[p, d]))
-            if big < CONVERGED_STEP:
-                break
+        if use_lm != 0 and lm_converged(p, it, iterations, accept, D, sc) != 0:
+            break
         if accept != 0:
             normal_equations(p, sc.sigma_lin[p], model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor,
                              w_contact, sc.prior_k[p], sc.rows, sc.hess, sc.grad)  # fmt: skip
@@ -237,8 +232,6 @@ def solve(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) 
         _tiled_linearize(model, data, params, scratch)
 
 
-CONVERGED_STEP = wp.constant(1.0e-3)
-"""An accepted LM step whose largest DOF change is below this [rad, m] ends the per-thread solve early."""
 CPU_MIN_PER_THREAD = 4
 """Active persons per extra CPU thread below which the solve stays on one core (a thread hand-off costs ~50 µs)."""
 _POOL: ThreadPoolExecutor | None = None

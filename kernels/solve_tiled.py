@@ -5,7 +5,9 @@ One thread per person suits CPUs, where Warp runs a launch on one core anyway; o
 factorisation through global memory alone, and online frames with few persons are latency-bound. Here every
 iteration is three launches (captured in a CUDA graph by the caller):
 
-1. per person: :func:`.lm.lm_evaluate` (apply the last step, FK, cost, acceptance, damping);
+1. per person: :func:`.lm.lm_evaluate` (apply the last step, FK, cost, acceptance, damping); a person whose
+   solve has converged (:func:`.lm.lm_converged`, the per-thread rule) is marked and skipped by every later launch
+   of the frame, so its blocks return at once;
 2. per (person, keypoint or DOF): the IRLS-weighted Jacobian rows √ω·J and residuals √ω·r, and the DOF terms;
 3. per person, a block of ``BLOCK`` threads: H = (√ωJ)ᵀ(√ωJ) + diag, g = (√ωJ)ᵀ(√ωr) + DOF terms, the damped
    Cholesky solve.
@@ -27,7 +29,7 @@ from .energy import (
     prior_gradient_row,
 )
 from .jacobian import keypoint_rows
-from .lm import DAMPING_ABS, lm_evaluate, lm_finish, prior_sum
+from .lm import CONVERGED, DAMPING_ABS, lm_converged, lm_evaluate, lm_finish, prior_sum
 from .projection import keypoint_world, project_jacobian_u, project_jacobian_v
 from .types import Kinematics, LMScratch, ModelArrays, PersonInputs
 
@@ -45,8 +47,11 @@ def evaluate_kernel(it: int, iterations: int, lm_lambda: float, w_limit: float, 
     p = wp.tid()
     if inputs_in.active[p] == 0:
         return
-    lm_evaluate(p, it, iterations, 1, lm_lambda, w_limit, w_pose, w_floor, w_contact, model, inputs_in, dof_out,
-                kin_out, sc, 1)  # fmt: skip
+    if it == 0 or sc.accept[p] != CONVERGED:
+        accept = lm_evaluate(p, it, iterations, 1, lm_lambda, w_limit, w_pose, w_floor, w_contact, model, inputs_in,
+                             dof_out, kin_out, sc, 1)  # fmt: skip
+        if lm_converged(p, it, iterations, accept, dof_out.shape[1], sc) != 0:
+            sc.accept[p] = CONVERGED  # the later launches of this frame skip p
     if it == iterations:
         lm_finish(p, model, inputs_in, dof_out, kin_out, sc, kp_px_out, energy_out)
 
@@ -56,7 +61,7 @@ def prior_sum_kernel(it: int, model: ModelArrays, inputs_in: PersonInputs, dof_i
                      sc: LMScratch):  # fmt: skip
     # Threads (p, i): row i of the learned prior's quadratics at the pose about to be evaluated (see prior_sum).
     p, i = wp.tid()
-    if inputs_in.active[p] == 0:
+    if inputs_in.active[p] == 0 or (it > 0 and sc.accept[p] == CONVERGED):
         return
     prior_sum(p, i, it, model, dof_in, sc)
 
@@ -68,7 +73,7 @@ def weighted_rows_kernel(w_limit: float, w_pose: float, w_floor: float, w_contac
     # Threads (p, t): t < K fills keypoint t's two weighted rows (and a foot's floor row), t ≥ K the DOF terms of
     # DOF t − K.
     p, t = wp.tid()
-    if inputs_in.active[p] == 0 or sc.accept[p] == 0:
+    if inputs_in.active[p] == 0 or sc.accept[p] != 1:  # rejected (the rows stand) or converged
         return
     K = model.kp_joint.shape[0]
     if t >= K:
@@ -117,7 +122,7 @@ def normal_solve_kernel(active: wp.array(dtype=int), accept_in: wp.array(dtype=i
                         grad_out: wp.array2d(dtype=float), step_out: wp.array2d(dtype=float)):  # fmt: skip
     # The LMScratch arrays one by one: tile loads take arrays, not struct members.
     p = wp.tid()
-    if active[p] == 0:
+    if active[p] == 0 or accept_in[p] == CONVERGED:
         return
     h = wp.tile_zeros(shape=(TILE, TILE), dtype=float)
     g = wp.tile_zeros(shape=(TILE, 1), dtype=float)

@@ -316,15 +316,15 @@ def test_cpu_solve_split_over_threads_is_the_one_thread_solve(monkeypatch):
     np.testing.assert_array_equal(data.energy.numpy(), one[1])
 
 
-def test_the_cpu_solve_stops_early_only_when_converged():
-    """The per-thread LM may stop once σ has annealed and an accepted step moved no DOF by more than
-    ``CONVERGED_STEP``; where it does, its solution is the converged one (what 30 iterations give): the energy to
+def test_the_solve_stops_early_only_when_converged():
+    """Both LM implementations may stop once σ has annealed and an accepted step moved no DOF by more than
+    ``CONVERGED_STEP``; where they do, the solution is the converged one (what 30 iterations give): the energy to
     0.2%, the joints to 2 cm (a shoulder's abduction creeps along a flat valley of the energy: its arm moves by 1.2-1.4
-    cm more between 10 and 30 iterations on this frame, whose inputs come from a tracker's run)."""
-    import importlib
+    cm more between 10 and 30 iterations on this frame, whose inputs come from a tracker's run). The tiled solve
+    stops on the per-thread rule: the two agree to round-off, and fewer persons are left iterating at the end."""
+    from wtrack.kernels import lm
 
-    ks = importlib.import_module(solve.__module__)
-    assert float(ks.CONVERGED_STEP) <= 1.0e-3
+    assert float(lm.CONVERGED_STEP) <= 1.0e-3
     tr, model, data = solve_problem(16, "cpu")
     # A start 0.15 rad off in every joint, so that the solve needs its iterations before any early stop.
     dof = data.dof.numpy()
@@ -333,13 +333,19 @@ def test_the_cpu_solve_stops_early_only_when_converged():
     start = wp.array(dof, dtype=float, device="cpu")
     active = data.inputs.active.numpy() > 0
     out = {}
+    for impl in ("thread", "tiled"):
+        for n in (10, 30):
+            wp.copy(data.dof, start)
+            scratch = make_scratch(model, 16, "cpu", impl)
+            solve(model, data, SolveParams(**{**tr.params.__dict__, "iterations": n}), scratch)
+            out[impl, n] = (data.energy.numpy().copy(), data.kin.joint_pos.numpy().copy())
+            if impl == "tiled" and n == 30:
+                assert (scratch.arrays.accept.numpy()[active] == int(lm.CONVERGED)).any()
+        np.testing.assert_allclose(out[impl, 10][0][active], out[impl, 30][0][active], rtol=2e-3)
+        assert np.abs(out[impl, 10][1][active] - out[impl, 30][1][active]).max() < 0.02  # [m]
     for n in (10, 30):
-        wp.copy(data.dof, start)
-        solve(model, data, SolveParams(**{**tr.params.__dict__, "iterations": n}), make_scratch(model, 16, "cpu",
-                                                                                             "thread"))  # fmt: skip
-        out[n] = (data.energy.numpy().copy(), data.kin.joint_pos.numpy().copy())
-    np.testing.assert_allclose(out[10][0][active], out[30][0][active], rtol=2e-3)
-    assert np.abs(out[10][1][active] - out[30][1][active]).max() < 0.02  # [m]
+        np.testing.assert_allclose(out["tiled", n][0][active], out["thread", n][0][active], rtol=1e-4)
+        assert np.abs(out["tiled", n][1][active] - out["thread", n][1][active]).max() < 1e-3  # [m]
 
 
 def test_the_learned_prior_is_summed_over_its_non_zero_blocks():
