@@ -580,3 +580,41 @@ def test_a_limb_fitted_mirrored_in_depth_is_flipped_back_by_the_limb_checks():
     (clean, _), (kept, _), (checked, flips) = arm_error(10, False), arm_error(0, True), arm_error(10, True)
     assert kept > clean + 50.0, (clean, kept)  # the test means something: the mirrored forearm stays far off
     assert checked < clean + 10.0 and flips >= 1, (clean, kept, checked, flips)
+
+
+def test_a_mirrored_limb_is_taken_only_when_two_checks_in_a_row_find_it(monkeypatch):
+    """One frame's energy is a weak witness of a limb's sign in depth (on wtrack eval a squatting person's thighs were
+    taken mirrored on single wins): a (track, limb) pair's mirror must win LIMB_CONFIRM = 2 of its checks in a row.
+    On the waving person whose forearm is held mirrored from frame 20, the first winning check only counts; the
+    flip comes at the pair's next check, which with one win enough is where it would have come at once."""
+    import wtrack.tracker as trk
+    from wtrack.limbs import limb_chains, mirrored_limbs
+
+    assert trk.LIMB_CONFIRM == 2
+    scene = make_scene([PersonSpec(1.75, (0.2, 4.5), (0.2, 4.5), motion="wave", facing=-0.6)], 70, layout="body25",
+                       noise_px=1.0, seed=3)  # fmt: skip
+
+    def run() -> tuple[int, int | None]:
+        """(first frame with a recorded single win, first frame with a flip)."""
+        tr = Tracker(scene.camera, TrackerConfig(limb_checks=10, output_filter=False), layout=scene.layout)
+        first_win = first_flip = None
+        for f, det in enumerate(scene.frames):
+            if f == 20:
+                sl = tr.slots
+                s = int(np.flatnonzero(sl.id >= 0)[0])
+                for hist in (sl.hist1, sl.hist2):
+                    alt, _ = mirrored_limbs(tr.skeleton, hist[s : s + 1], sl.size[s : s + 1], sl.base[s : s + 1],
+                                            limb_chains(tr.skeleton))  # fmt: skip
+                    hist[s] = alt[0, 4]
+            tr.update(det)
+            if first_win is None and any(v > 0 for v in tr._limb_wins.values()):
+                first_win = f
+            if first_flip is None and tr.limb_flips:
+                first_flip = f
+        return first_win, first_flip
+
+    win, flip = run()
+    assert win is not None and flip is not None and flip > win, (win, flip)
+    monkeypatch.setattr(trk, "LIMB_CONFIRM", 1)
+    win1, flip1 = run()
+    assert win1 is None and flip1 == win, (win1, flip1, win)

@@ -50,11 +50,12 @@ class TrackerConfig:
     """Every this many frames (about), each confirmed track's arms and legs are solved again in spare slots from the
     prediction with the limb mirrored in depth (its upper segment, its lower, both; the motion term toward the
     prediction mirrored alike), one (track, limb) pair a frame in turn (less often where there are more pairs: the
-    cost stays three solves a frame), and a mirror that explains the frame clearly better is taken: a local solve
-    never crosses from one depth sign of a limb to the other. 0 (the default) turns it off: on wtrack eval (three
-    noise draws) 10 gave MPJPE 60.5 / 69.8 / 81.7 → 59.7 / 69.8 / 83.1 mm at low / realistic / heavy noise, a
-    squatting person's thighs taken mirrored (75 → 93 mm); the offline refinement's choice over all frames
-    (``OfflineSettings.limb_flips``) is what holds."""
+    cost stays three solves a frame), and a mirror that explains the frame better in two checks of the pair in a row
+    is taken: a local solve never crosses from one depth sign of a limb to the other. 0 (the default) turns it off:
+    on wtrack eval (three noise draws, 15 scenes) 10 gives MPJPE 60.5 / 69.8 / 82.0 → 60.8 / 68.8 / 81.5 mm at low /
+    realistic / heavy noise (occlude 94 → 88, salsa 78 → 75 at realistic; salsa 63 → 66 at low), for about 3 ms a
+    frame more on the CPU; the offline refinement's choice over all frames (``OfflineSettings.limb_flips``) gains
+    more. (Taking a mirror on one check's win gave 59.7 / 69.8 / 83.1: a squatting person's thighs taken mirrored.)"""
     adapt_segments: bool = True
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table

@@ -162,10 +162,14 @@ detector."""
 HYPOTHESIS_MARGIN = 0.05
 """A start hypothesis replaces a new track's fit when its E is larger by this fraction of Σw (the largest E)."""
 
-LIMB_MARGIN = 0.01
-"""A limb check's mirrored limb replaces a track's fit when its E is larger by this fraction of Σw (six hard scenes
-of wtrack eval at realistic noise, every limb of a track every 10 frames: 0.005 / 0.01 / 0.02 gave MPJPE 84.3 /
-83.6 / 86.1 mm, 87.6 without)."""
+LIMB_MARGIN = 0.005
+"""A limb check's mirrored limb wins when its E is larger by this fraction of Σw. Measured with LIMB_CONFIRM, three
+draws of wtrack eval's 15 scenes at realistic noise: 0 / 0.0025 / 0.005 / 0.01 gave MPJPE 68.3 / 68.7 / 68.8 / 69.0
+mm, acceleration error 15.4 / 14.8 / 14.8 / 14.8 mm/frame² (69.8 and 14.7 without the checks)."""
+
+LIMB_CONFIRM = 2
+"""Checks of a (track, limb) pair in a row the mirror must win before the track takes it (one frame's energy is a
+weak witness of a limb's sign in depth)."""
 
 LOCK_SIGMAS = 2.0
 """A keypoint whose residual exceeds this many σ is outside the robust fit term's reach (its pull is e⁻⁴ ≈ 2%)."""
@@ -364,6 +368,8 @@ class Tracker:
         self.limb_flips = 0
         """Tracks that took a mirrored limb from a limb check (see ``TrackerConfig.limb_checks``)."""
         self._limb_turn = -1  # the last (track, limb) pair checked, in turn (see _limb_checks)
+        self._limb_checked: tuple[int, int] | None = None  # this frame's (track slot, limb)
+        self._limb_wins: dict[tuple[int, int], int] = {}  # (track id, limb) → checks won in a row
         self._scores: deque[float] = deque(maxlen=300)  # scores of candidates matched to confirmed tracks
         self._score_scale = 1.0
         self._frame_best: deque[float] = deque(maxlen=30)  # each frame's best candidate score
@@ -417,7 +423,7 @@ class Tracker:
         self.slots.tentative[:] = False
         self.slots.out_id[:] = -1
         self.frame = 0
-        self._limb_turn = -1
+        self._limb_turn, self._limb_checked, self._limb_wins = -1, None, {}
 
     @property
     def track_count(self) -> int:
@@ -565,17 +571,26 @@ class Tracker:
             # A new track keeps whichever start explained its keypoints best; the hypothesis slots are free again.
             wsum = frame.w.sum(1)
             limb_from = len(frame.hypotheses) - len(frame.limb_prev)
+            key, confirmed, limb_wins = None, False, False
+            if self._limb_checked is not None:
+                key = (int(sl.id[self._limb_checked[0]]), self._limb_checked[1])
+                confirmed = self._limb_wins.get(key, 0) + 1 >= LIMB_CONFIRM
             for row, (s_, h) in enumerate(frame.hypotheses):
                 # Only a clearly better fit wins: where both explain the keypoints alike the depth is truly
                 # ambiguous, and the standing start is the likelier (measured on wtrack eval).
                 if energy[h] > energy[s_] + frame.margins[row] * wsum[s_]:
                     if row >= limb_from:
+                        limb_wins = True
+                        if not confirmed:
+                            continue
                         limb_won[s_] = row - limb_from
                     dof[s_], joints[s_], kp[s_], energy[s_], quats[s_] = dof[h], joints[h], kp[h], energy[h], quats[h]
                     switched.append(s_)
                     if not np.array_equal(sl.base[s_], sl.base[h]):  # the turned start: its pose is about its base
                         sl.base[s_] = sl.base[h]
                         self._geometry_dirty = True
+            if key is not None:
+                self._limb_wins[key] = 0 if (confirmed or not limb_wins) else self._limb_wins.get(key, 0) + 1
             h = frame.hypotheses[:, 1]
             solve = solve.copy()
             solve[h] = False
@@ -1174,6 +1189,7 @@ class Tracker:
         pairs than that: the cost stays three solves a frame however many people are tracked."""
         cfg, sl = self.config, self.slots
         none = np.zeros((0, 3), dtype=np.int64), np.zeros((0, self.skeleton.dof_count))
+        self._limb_checked = None
         if cfg.limb_checks <= 0 or not len(matches) or not self._limbs:
             return none
         rows = matches[~sl.tentative[matches[:, 0]] & (sl.hist_n[matches[:, 0]] >= 2)]
@@ -1191,6 +1207,7 @@ class Tracker:
         if not len(v):
             return none
         sl.hist1[h] = both[0, v]
+        self._limb_checked = (int(s[0]), int(limb))
         return np.stack([np.full(len(v), s[0]), h, np.full(len(v), row[1])], axis=1).astype(np.int64), both[1, v]
 
     def _spare_slots(self, src: np.ndarray, taken: int) -> np.ndarray:
