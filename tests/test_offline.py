@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from wtrack import Tracker, TrackerConfig
-from wtrack.offline import ObservationLog, _acceleration_targets, refine
+from wtrack.offline import ObservationLog, OfflineSettings, _acceleration_targets, _banded_system, refine
 from wtrack.skeleton import load_skeleton
 from wtrack.synth import EVAL_JOINTS, PersonSpec, make_scene
 
@@ -54,6 +54,53 @@ def test_acceleration_targets_are_the_exact_minimiser():
             a, b = theta.copy(), theta.copy()
             a[i], b[i] = x, m[i]
             np.testing.assert_allclose(total(a) - total(b), c[i] * np.sum((x - m[i]) ** 2), atol=1e-9)
+
+
+def test_the_global_step_system_is_the_dense_one():
+    """The banded normal equations of a global step equal the dense ones built term by term: a window of 6 frames
+    of 4 DOFs, acceleration terms centred from one frame before the window to one after (their outside frames
+    held), random SPD blocks."""
+    from scipy.linalg import solveh_banded
+
+    rng = np.random.default_rng(1)
+    W, n = 6, 4
+    H = np.stack([(lambda a: a @ a.T + np.eye(n))(rng.normal(size=(n, n))) for _ in range(W)])
+    g, k = rng.normal(size=(W, n)), rng.uniform(0.5, 2.0, n)
+    centre = np.arange(-1, W + 1)
+    acc = rng.normal(size=(len(centre), n))
+    ab, rhs = _banded_system(H, g, acc, centre, k)
+    A = np.zeros((W * n, W * n))
+    b = -g.reshape(-1).copy()
+    for t in range(W):
+        A[t * n : (t + 1) * n, t * n : (t + 1) * n] += H[t]
+    for r, c in enumerate(centre):
+        L = np.zeros((n, W * n))  # δ ↦ the acceleration change of term r
+        for o, a in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+            if 0 <= c + o < W:
+                L[:, (c + o) * n : (c + o + 1) * n] = a * np.eye(n)
+        A += L.T @ np.diag(k) @ L
+        b -= L.T @ (k * acc[r])
+    np.testing.assert_allclose(solveh_banded(ab, rhs.reshape(-1), lower=True), np.linalg.solve(A, b), rtol=1e-9)
+
+
+def test_the_global_steps_smooth_what_few_sweeps_leave():
+    """With few Gauss–Seidel sweeps (each frame solved with its neighbours held, so smoothness spreads one frame a
+    sweep) the refinement has not converged; global steps, which solve every frame's linearised energy and the
+    acceleration terms at once, take each person's joints closer to the truth and to less jitter (two walkers:
+    4 sweeps 21.8 / 22.7 mm and 4.8 / 6.2 mm/frame², with two global steps 19.8 / 21.5 and 2.6 / 2.8; 32 sweeps
+    alone 19.0 / 20.3 and 2.8 / 3.2)."""
+    persons = [
+        PersonSpec(1.72, (-1.5, 5.0), (1.5, 5.3), motion="walk"),
+        PersonSpec(1.60, (1.2, 7.0), (-1.2, 6.5), motion="walk", phase=1.5),
+    ]
+    scene = make_scene(persons, 45, layout="body25", noise_px=4.0, seed=5)
+    tr, online = _track(scene, TrackerConfig(output_filter=False))
+    few = refine(tr, online, tr.observation_log, OfflineSettings(sweeps=4, limb_flips=False, global_steps=()))
+    steps = refine(tr, online, tr.observation_log, OfflineSettings(sweeps=4, limb_flips=False, global_steps=(2, 4)))
+    (rel_few, acc_few), (rel_steps, acc_steps) = _errors(scene, few), _errors(scene, steps)
+    for pid in rel_few:
+        assert acc_steps[pid] < 0.7 * acc_few[pid], (pid, acc_few[pid], acc_steps[pid])
+        assert rel_steps[pid] < rel_few[pid] - 0.5, (pid, rel_few[pid], rel_steps[pid])
 
 
 def test_offline_refinement_beats_online_on_the_same_input():
@@ -234,11 +281,15 @@ def test_an_arm_fitted_mirrored_in_depth_is_flipped_back_offline():
                     e.append(np.linalg.norm((s.joints_cam[arm] - s.joints_cam[0]) - (gt[arm] - gt[0]), axis=1).mean())
         return float(np.mean(e)) * 1e3
 
-    clean = arm_error(refine(tr, states, log, OfflineSettings(limb_flips=False)))
-    kept = arm_error(refine(tr, states, bad, OfflineSettings(limb_flips=False)))
-    flipped = arm_error(refine(tr, states, bad))
+    # The sweeps alone (no global steps: on this walker those move the whole arm track across the mirror too,
+    # 149 → 106 mm, clean 104).
+    sweeps = {"global_steps": ()}
+    clean = arm_error(refine(tr, states, log, OfflineSettings(limb_flips=False, **sweeps)))
+    kept = arm_error(refine(tr, states, bad, OfflineSettings(limb_flips=False, **sweeps)))
+    flipped = arm_error(refine(tr, states, bad, OfflineSettings(**sweeps)))
     assert kept > clean + 30.0, (clean, kept)  # the test means something: the mirrored arm is far off
     assert flipped < clean + 10.0 and flipped < kept - 30.0, (clean, kept, flipped)
+    assert arm_error(refine(tr, states, bad)) < clean + 10.0  # the defaults, global steps and all
 
 
 def test_the_limb_alternatives_euler_conversions_are_scipys():
@@ -262,16 +313,18 @@ def test_the_limb_alternatives_euler_conversions_are_scipys():
 
 
 def test_offline_progress_counts_the_limb_alternatives_and_ends_at_its_total():
-    """The progress callback counts the round of limb alternatives as well as the sweeps, rises and ends exactly at
-    the total that ``progress_units`` gives the progress bar; with the limbs off the total is the sweeps' alone."""
-    from wtrack.offline import OfflineSettings, progress_units
+    """The progress callback counts the round of limb alternatives and the global steps as well as the sweeps,
+    rises and ends exactly at the total that ``progress_units`` gives the progress bar; with the limbs and the
+    global steps off the total is the sweeps' alone."""
+    from wtrack.offline import GLOBAL_UNITS, OfflineSettings, progress_units
 
     scene = make_scene([PersonSpec(1.7, (-1.0, 5.0), (1.0, 5.0), motion="walk")], 12, layout="body25", seed=2)
     tr, states = _track(scene, TrackerConfig())
-    for settings in (OfflineSettings(sweeps=2), OfflineSettings(sweeps=2, limb_flips=False)):
+    for settings in (OfflineSettings(sweeps=2, global_steps=()), OfflineSettings(sweeps=2, limb_flips=False,
+                     global_steps=()), OfflineSettings(sweeps=2, limb_flips=False, global_steps=(1, 2))):  # fmt: skip
         calls: list[tuple[int, int]] = []
         refine(tr, states, tr.observation_log, settings, progress=lambda done, total, c=calls: c.append((done, total)))
         total = progress_units(settings, tr.skeleton)
         assert [t for _, t in calls] == [total] * len(calls)
         assert calls[-1][0] == total and all(a < b for (a, _), (b, _) in zip(calls, calls[1:], strict=False))
-        assert (total > 2 * 3) == settings.limb_flips
+        assert total == 2 * 3 + len(settings.global_steps) * GLOBAL_UNITS + (27 if settings.limb_flips else 0)

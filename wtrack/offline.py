@@ -13,7 +13,10 @@ penalty, unlike the online constant-velocity term, costs nothing for steady moti
 It is solved by block Gauss–Seidel over frames: frames three apart do not share a term, so each sweep solves all
 t ≡ c (mod 3) of every track at once — one batched launch over persons × frames, the frames' neighbours held —
 for c = 0, 1, 2. Each solve is the online solver itself with the motion target θ̂_t and weight set to the exact
-minimiser of the acceleration terms that involve θ_t (``smooth_w`` = λ·c_t, ``dof_pred`` = m_t).
+minimiser of the acceleration terms that involve θ_t (``smooth_w`` = λ·c_t, ``dof_pred`` = m_t). Sweeps spread
+smoothness one frame at a time, so between them each track piece takes *global steps*: one Gauss–Newton step of the
+whole objective over all its frames at once (the solver's linearisation of every frame, the acceleration terms
+exact; a banded linear system), kept where the objective falls.
 
 Before the sweeps, every observed frame is also solved from its arms and legs mirrored in depth
 (:mod:`wtrack.limbs`): both signs of a limb project alike and a local solve never crosses from one to the other, so
@@ -30,8 +33,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.linalg import LinAlgError, solveh_banded
 
-from .kernels import DofKind, forward_kinematics, make_data, make_scratch, project_keypoints, solve
+from .kernels import DofKind, forward_kinematics, linearize, make_data, make_scratch, project_keypoints, solve
 from .kernels.solve import choose_implementation
 from .limbs import limb_chains, mirrored_limbs
 from .types import PersonState, TrackStatus
@@ -96,11 +100,11 @@ class OfflineSettings:
     """λ of the root's translation (times its smoothness weight, 1/(0.1 m)²): lower than the joints' because the
     fit pins the root only weakly (a shift moves every keypoint alike, against σ-wide robust fit terms), so a large
     weight would let the motion term override where the person is."""
-    sweeps: int = 16
-    """Gauss–Seidel sweeps (each solves every frame once); they had not converged at 8 (a frame's neighbours move
-    after it). On wtrack eval (15 scenes): 8 → 12 without the limb alternatives, realistic noise, one draw: MPJPE
-    64.1 → 63.7 mm, acceleration error 7.7 → 7.1 mm/frame²; with them, three draws at low / realistic / heavy
-    noise, 12 → 16: MPJPE 56.0 / 60.8 / 72.6 → 56.0 / 60.6 / 72.2, acceleration 5.9 / 7.5 / 9.1 → 5.7 / 7.1 / 8.5."""
+    sweeps: int = 8
+    """Gauss–Seidel sweeps (each solves every frame once, its neighbours held). Alone they converge slowly — a
+    frame's neighbours move after it, so smoothness spreads a frame a sweep: on wtrack eval (15 scenes, realistic
+    noise, one draw, no global steps) 16 / 32 / 64 sweeps gave MPJPE 60.1 / 59.6 / 59.3 mm and acceleration error
+    7.1 / 6.5 / 6.2 mm/frame²; with the global steps (``global_steps``) 8 are enough (57.6 mm, 6.0)."""
     iterations: int = 6
     """Solver iterations per frame and sweep (warm-started from the previous sweep)."""
     chunk: int = 8192
@@ -118,11 +122,32 @@ class OfflineSettings:
     flip_rounds: int = 1
     """How often the limbs are tried: before the first sweep and then evenly between sweeps (a second round starts
     from poses the motion term has made consistent, and finds a second limb flipped in the same frames)."""
+    global_steps: tuple[int, ...] = (2, 4, 6, 8)
+    """The sweeps before which each track takes a global step (``sweeps`` itself: after the last): one
+    Gauss–Newton step of the whole objective over all its frames at once — every frame's linearised energy and
+    the acceleration terms, a banded linear system — kept where the objective falls (halved up to twice). A global
+    step moves whole stretches of a track together, the root included, where the sweeps move a frame against its
+    held neighbours. wtrack eval, 15 scenes, realistic noise, one draw: 16 sweeps alone / with steps before sweeps
+    8 and 12 / before 4, 8, 12 and after 16 / 8 sweeps with steps before 2, 4, 6 and after 8 (the default): MPJPE
+    60.1 / 57.9 / 57.6 / 57.6 mm, root error 109 / 95 / 92 / 92 mm, acceleration error 7.1 / 6.0 / 6.0 / 6.0
+    mm/frame²; CPU time per frame for 8 persons 45-49 / 47-53 / 51-53 / 34-36 ms."""
     flip_switch: float = 0.02
     """What a change of choice from one frame to the next costs (fraction of Σw): the choice is made per track
     over all its frames at once, so a run of frames that each prefer the mirror a little outweighs one that
     prefers it a lot."""
 
+
+GLOBAL_WINDOW = 512
+"""Frames of a track solved together by a global step (longer pieces go window by window, the rest held)."""
+GLOBAL_BATCH = 2048
+"""Frames whose linear systems a global step computes in one batched run (their Gauss–Newton matrices, 16 KB a
+frame, bound its memory)."""
+GLOBAL_DAMPING = 0.1
+"""Relative diagonal damping of the global step's system (Levenberg–Marquardt): on wtrack eval (15 scenes, realistic
+noise, one draw) 0.01 / 0.1 / 1 gave MPJPE 57.7 / 57.9 / 58.6 mm, root error 92 / 95 / 103 mm (0.001 was worse on
+the walk: 39.9 against 37.9 mm); 0.1 is the safer of the two best."""
+GLOBAL_UNITS = 3
+"""A global step counts as this many of the progress bar's units (a colour of a sweep is one)."""
 
 FLIP_UNITS = 27
 """A round of limb alternatives counts as this many of the progress bar's units (a colour of a sweep is one): it
@@ -132,7 +157,37 @@ solves every observed frame from up to 13 starts, which took as long as nine swe
 def progress_units(settings: OfflineSettings, skeleton) -> int:
     """The units :func:`refine` reports progress in for ``settings`` and ``skeleton`` (its ``progress`` total)."""
     rounds = max(1, settings.flip_rounds) if settings.limb_flips and limb_chains(skeleton) else 0
-    return settings.sweeps * 3 + rounds * FLIP_UNITS
+    steps = sum(1 for k in set(settings.global_steps) if 0 <= k <= settings.sweeps)
+    return settings.sweeps * 3 + rounds * FLIP_UNITS + steps * GLOBAL_UNITS
+
+
+def _banded_system(H: np.ndarray, g: np.ndarray, acc: np.ndarray, centre: np.ndarray,
+                   k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The normal equations of one global step over W frames of n DOFs, in LAPACK's lower banded form.
+
+    Minimises Σ_t (2g_tᵀδ_t + δ_tᵀH_tδ_t) + Σ_r Σ_d k_d (a_rd + δ_{c_r−1,d} − 2δ_{c_r,d} + δ_{c_r+1,d})² over δ
+    [W, n], frame-major: H [W, n, n], g [W, n]; the acceleration terms r at window frames ``centre`` [R] (a frame
+    index outside [0, W) is held: its δ is 0) with current accelerations ``acc`` [R, n] and weights k [n].
+    Returns (ab [2n + 1, W·n], rhs [W, n]) for ``scipy.linalg.solveh_banded(ab, rhs.ravel(), lower=True)``: a
+    frame's block is dense, frames one and two apart couple each DOF with itself only, so the band is 2n wide."""
+    W, n = g.shape
+    coef = {-1: 1.0, 0: -2.0, 1: 1.0}
+    ab = np.zeros((2 * n + 1, W * n))
+    i, j = np.tril_indices(n)
+    ab[(i - j)[None, :], np.arange(W)[:, None] * n + j[None, :]] += H[:, i, j]
+    rhs = -g.copy()
+    d = np.arange(n)
+    for o1 in (-1, 0, 1):
+        f1 = centre + o1
+        ok1 = (f1 >= 0) & (f1 < W)
+        rhs[f1[ok1]] -= coef[o1] * k * acc[ok1]
+        for o2 in (-1, 0, 1):
+            if o2 > o1:
+                continue
+            f2 = centre + o2
+            ok = ok1 & (f2 >= 0) & (f2 < W)
+            ab[(o1 - o2) * n, f2[ok][:, None] * n + d[None, :]] += coef[o1] * coef[o2] * k
+    return ab, rhs
 
 
 def _acceleration_targets(theta: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,11 +308,13 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                 (inp.sigma_start, sigma * s.sigma_anneal))  # fmt: skip
 
     def run(idx: np.ndarray, smooth: np.ndarray | None, target: np.ndarray | None,
-            start: np.ndarray | None = None) -> np.ndarray | None:  # fmt: skip
+            start: np.ndarray | None = None, lin: tuple | None = None) -> np.ndarray | None:  # fmt: skip
         """Solve (or, without a target, only evaluate FK and projection of) slots ``idx`` in chunks, into theta.
         With ``start`` (poses [len(idx), D], a slot may be listed more than once), solve from it without a motion
-        term and return each row's energy instead, theta untouched and the solutions in ``start``."""
-        energy = np.zeros(len(idx)) if start is not None else None
+        term and return each row's energy instead, theta untouched and the solutions in ``start``. With ``lin``
+        = (poses [n, D], g out [n, D], H out [n, D, D]): each row's energy E at the pose (no motion term) is
+        returned, and where g is given the frame's linear system (g = ½∇F, H its Gauss–Newton matrix) written."""
+        energy = np.zeros(len(idx)) if (start is not None or lin is not None) else None
         for a in range(0, len(idx), C):
             part = idx[a : a + C]
             n = len(part)
@@ -268,6 +325,20 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             active = np.zeros(C, dtype=np.int32)
             active[:n] = 1
             inp.active.assign(active)
+            if lin is not None:
+                at, g_out, h_out = lin
+                data.dof.assign(np.concatenate([at[a : a + n], theta[pad]]).astype(np.float32))
+                inp.smooth_w.zero_()
+                if g_out is not None:
+                    linearize(model, data, params, scratch)
+                    g_out[a : a + n] = scratch.arrays.grad.numpy()[:n, :D]
+                    hh = scratch.arrays.hess.numpy()[:n, :D, :D]
+                    if scratch.implementation == "thread":  # the lower triangle only
+                        hh = np.tril(hh) + np.swapaxes(np.tril(hh, -1), 1, 2)
+                    h_out[a : a + n] = hh
+                solve(model, data, replace(params, iterations=0), scratch)
+                energy[a : a + n] = data.energy.numpy()[:n]
+                continue
             if start is not None:
                 first_pose = np.concatenate([start[a : a + n], theta[pad]]).astype(np.float32)
                 data.dof.assign(first_pose)
@@ -320,11 +391,80 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
         chosen[:, scale] = theta[seen[better]][:, scale]  # the person's one set of segment lengths is kept
         theta[seen[better]] = chosen
 
+    wsum = w.sum(1)
+    alpha = s.weight_translation / s.weight
+    kappa = model.arrays.dof_smooth.numpy().astype(np.float64)
+    kappa = np.where(translation, alpha * kappa, kappa)  # the acceleration term's per-DOF weights (× λ)
+    free = np.flatnonzero(~scale)  # segment lengths stay the person's
+    lower, upper = model.arrays.dof_lower.numpy(), model.arrays.dof_upper.numpy()
+
+    def global_step() -> None:
+        """One Gauss–Newton step of the whole objective per track piece (or window of GLOBAL_WINDOW frames, the
+        frames outside held): every frame's linearised energy and the acceleration terms solved together as one
+        banded system per window, the step halved (up to twice) until the window's objective falls, else dropped.
+        The linearisations and energies of up to GLOBAL_BATCH frames are computed in one batched run."""
+        windows = [(first[i], len(seq), w0, min(len(seq), w0 + GLOBAL_WINDOW))
+                   for i, (_, seq, _) in enumerate(rows) for w0 in range(0, len(seq), GLOBAL_WINDOW)]  # fmt: skip
+        batch: list[tuple[int, int, int, int]] = []
+        for k, win in enumerate(windows):
+            batch.append(win)
+            if k + 1 == len(windows) or sum(w1 - w0 for _, _, w0, w1 in batch) + (
+                    windows[k + 1][3] - windows[k + 1][2]) > GLOBAL_BATCH:  # fmt: skip
+                _global_batch(batch)
+                batch = []
+
+    def _global_batch(windows: list[tuple[int, int, int, int]]) -> None:
+        idx = np.concatenate([f0 + np.arange(w0, w1) for f0, _, w0, w1 in windows])
+        at = np.cumsum([0] + [w1 - w0 for _, _, w0, w1 in windows])
+        g, H = np.zeros((len(idx), D), np.float32), np.zeros((len(idx), D, D), np.float32)
+        e0 = run(idx, None, None, lin=(theta[idx], g, H))
+        kf = s.weight * kappa[free]
+        Df = len(free)
+        diag = np.arange(Df)
+        todo = []  # (window, its rows in idx, centres, current piece, step, objective now)
+        for k, (f0, T, w0, w1) in enumerate(windows):
+            rows_ = np.arange(at[k], at[k + 1])
+            c = np.arange(max(1, w0 - 1), min(T - 2, w1) + 1)  # acceleration terms that hold a window frame
+            piece = theta[f0 : f0 + T]
+            acc = (piece[c - 1] - 2.0 * piece[c] + piece[c + 1])[:, free]
+            Hf = H[rows_][:, free][:, :, free].astype(np.float64)
+            Hf[:, diag, diag] = Hf[:, diag, diag] * (1.0 + GLOBAL_DAMPING) + 1e-6
+            ab, rhs = _banded_system(Hf, g[rows_][:, free].astype(np.float64), acc, c - w0, kf)
+            try:
+                step = solveh_banded(ab, rhs.reshape(-1), lower=True).reshape(w1 - w0, Df)
+            except (LinAlgError, ValueError):
+                continue
+            phi0 = float((wsum[idx[rows_]] - e0[rows_]).sum() + (kf * acc**2).sum())
+            todo.append((k, rows_, c, step, phi0))
+        for frac in (1.0, 0.5, 0.25):
+            if not todo:
+                break
+            trials, poses = [], []
+            for t in todo:
+                f0, T, w0, w1 = windows[t[0]]
+                trial = theta[f0 : f0 + T].copy()
+                trial[w0:w1, free] = np.clip(trial[w0:w1, free] + frac * t[3], lower[free], upper[free])
+                trials.append(trial)
+                poses.append(trial[w0:w1])
+            rows_all = np.concatenate([t[1] for t in todo])
+            poses = np.concatenate(poses)
+            e1 = np.zeros(len(idx))
+            e1[rows_all] = run(idx[rows_all], None, None, lin=(poses, None, None))
+            left = []
+            for t, trial in zip(todo, trials, strict=True):
+                k, rows_, c, _, phi0 = t
+                f0, _, w0, w1 = windows[k]
+                acc = (trial[c - 1] - 2.0 * trial[c] + trial[c + 1])[:, free]
+                if float((wsum[idx[rows_]] - e1[rows_]).sum() + (kf * acc**2).sum()) < phi0:
+                    theta[f0 + w0 : f0 + w1] = trial[w0:w1]
+                else:
+                    left.append(t)
+            todo = left
+
     rounds = max(1, s.flip_rounds) if chains else 0
     flip_before = {k * s.sweeps // rounds for k in range(rounds)}  # the sweeps a round of limb flips precedes
     total = progress_units(s, skel)
     done = 0
-    alpha = s.weight_translation / s.weight
     for sweep in range(max(s.sweeps, 1 if rounds else 0)):
         if sweep in flip_before:
             flip_limbs()
@@ -333,6 +473,11 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                 progress(done, total)
         if sweep >= s.sweeps:  # no sweeps asked for: the limbs alone
             break
+        if sweep in s.global_steps:
+            global_step()
+            done += GLOBAL_UNITS
+            if progress is not None:
+                progress(done, total)
         for colour in range(3):
             active = (slot_t % 3) == colour
             c = np.zeros(N)
@@ -348,6 +493,11 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             m[:, translation] = theta[:, translation] + alpha * (m[:, translation] - theta[:, translation])
             run(np.flatnonzero(active), s.weight * c, m)
             done += 1
+        if progress is not None:
+            progress(done, total)
+    if s.sweeps in s.global_steps:
+        global_step()
+        done += GLOBAL_UNITS
         if progress is not None:
             progress(done, total)
     # The refined poses' joints and reprojections.
