@@ -95,7 +95,9 @@ class OfflineSettings:
     six wtrack eval scenes at realistic noise: 2 / 10 / 40 / 100 give MPJPE 74.6 / 74.1 / 72.7 / 73.2 mm and
     acceleration error 25 / 15 / 9.7 / 8.2 mm/frame² (40 and 100 with 8 sweeps); re-measured on the 15 scenes
     (seventh session): 40 / 150 / 400 / 1000 give MPJPE 68.2 / 68.3 / 68.2 / 68.4 mm and acceleration error
-    9.2 / 7.7 / 7.5 / 7.5 mm/frame² (what is left is not the joints' jitter: depth flips and the scales)."""
+    9.2 / 7.7 / 7.5 / 7.5 mm/frame² (what is left is not the joints' jitter: depth flips and the scales). With
+    the global steps (twelfth session, one draw, realistic noise) 75 / 150 / 300 give MPJPE 57.1 / 57.6 / 58.3 mm and
+    acceleration error 6.7 / 6.0 / 5.7 mm/frame²: the trade is even, so 150 stays."""
     weight_translation: float = 2.0
     """λ of the root's translation (times its smoothness weight, 1/(0.1 m)²): lower than the joints' because the
     fit pins the root only weakly (a shift moves every keypoint alike, against σ-wide robust fit terms), so a large
