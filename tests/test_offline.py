@@ -83,12 +83,12 @@ def test_the_global_step_system_is_the_dense_one():
     np.testing.assert_allclose(solveh_banded(ab, rhs.reshape(-1), lower=True), np.linalg.solve(A, b), rtol=1e-9)
 
 
-def test_the_global_steps_smooth_what_few_sweeps_leave():
+def test_the_global_steps_smooth_what_few_sweeps_leave(monkeypatch):
     """With few Gauss–Seidel sweeps (each frame solved with its neighbours held, so smoothness spreads one frame a
     sweep) the refinement has not converged; global steps, which solve every frame's linearised energy and the
     acceleration terms at once, take each person's joints closer to the truth and to less jitter (two walkers:
-    4 sweeps 21.8 / 22.7 mm and 4.8 / 6.2 mm/frame², with two global steps 19.8 / 21.5 and 2.6 / 2.8; 32 sweeps
-    alone 19.0 / 20.3 and 2.8 / 3.2)."""
+    4 sweeps 21.8 / 22.7 mm and 4.8 / 6.2 mm/frame², with two global steps 19.0 / 20.1 and 2.6 / 2.8 (in windows
+    of 16 frames 18.6 / 21.0 and 2.6 / 2.9); 32 sweeps alone 19.0 / 20.3 and 2.8 / 3.2)."""
     persons = [
         PersonSpec(1.72, (-1.5, 5.0), (1.5, 5.3), motion="walk"),
         PersonSpec(1.60, (1.2, 7.0), (-1.2, 6.5), motion="walk", phase=1.5),
@@ -101,6 +101,14 @@ def test_the_global_steps_smooth_what_few_sweeps_leave():
     for pid in rel_few:
         assert acc_steps[pid] < 0.7 * acc_few[pid], (pid, acc_few[pid], acc_steps[pid])
         assert rel_steps[pid] < rel_few[pid] - 0.5, (pid, rel_few[pid], rel_steps[pid])
+    # A long track goes window by window, the frames outside held: windows of 16 frames do about as well.
+    import wtrack.offline as off
+
+    monkeypatch.setattr(off, "GLOBAL_WINDOW", 16)
+    windowed = refine(tr, online, tr.observation_log, OfflineSettings(sweeps=4, limb_flips=False, global_steps=(2, 4)))
+    rel_w, acc_w = _errors(scene, windowed)
+    for pid in rel_few:
+        assert acc_w[pid] < 0.8 * acc_few[pid] and abs(rel_w[pid] - rel_steps[pid]) < 1.0, (pid, acc_w, rel_w)
 
 
 def test_offline_refinement_beats_online_on_the_same_input():

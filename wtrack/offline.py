@@ -146,8 +146,8 @@ GLOBAL_BATCH = 2048
 frame, bound its memory)."""
 GLOBAL_DAMPING = 0.1
 """Relative diagonal damping of the global step's system (Levenberg–Marquardt): on wtrack eval (15 scenes, realistic
-noise, one draw) 0.01 / 0.1 / 1 gave MPJPE 57.7 / 57.9 / 58.6 mm, root error 92 / 95 / 103 mm (0.001 was worse on
-the walk: 39.9 against 37.9 mm); 0.1 is the safer of the two best."""
+noise, one draw) 0.01 / 0.1 / 1 gave MPJPE 57.7 / 57.9 / 58.6 mm, root error 92 / 95 / 103 mm (0.001, on two scenes
+only: the walk 39.2 against 37.9 mm); 0.1 is the safer of the two best."""
 GLOBAL_UNITS = 3
 """A global step counts as this many of the progress bar's units (a colour of a sweep is one)."""
 
@@ -405,15 +405,20 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
         frames outside held): every frame's linearised energy and the acceleration terms solved together as one
         banded system per window, the step halved (up to twice) until the window's objective falls, else dropped.
         The linearisations and energies of up to GLOBAL_BATCH frames are computed in one batched run."""
-        windows = [(first[i], len(seq), w0, min(len(seq), w0 + GLOBAL_WINDOW))
-                   for i, (_, seq, _) in enumerate(rows) for w0 in range(0, len(seq), GLOBAL_WINDOW)]  # fmt: skip
-        batch: list[tuple[int, int, int, int]] = []
-        for k, win in enumerate(windows):
-            batch.append(win)
-            if k + 1 == len(windows) or sum(w1 - w0 for _, _, w0, w1 in batch) + (
-                    windows[k + 1][3] - windows[k + 1][2]) > GLOBAL_BATCH:  # fmt: skip
-                _global_batch(batch)
-                batch = []
+        # A piece's windows go in successive batches (first windows, second windows, ...), so that each sees its
+        # neighbour's step taken before its own objective is measured.
+        by_round: dict[int, list[tuple[int, int, int, int]]] = {}
+        for i, (_, seq, _) in enumerate(rows):
+            for r, w0 in enumerate(range(0, len(seq), GLOBAL_WINDOW)):
+                by_round.setdefault(r, []).append((first[i], len(seq), w0, min(len(seq), w0 + GLOBAL_WINDOW)))
+        for windows in by_round.values():
+            batch: list[tuple[int, int, int, int]] = []
+            for k, win in enumerate(windows):
+                batch.append(win)
+                if k + 1 == len(windows) or sum(w1 - w0 for _, _, w0, w1 in batch) + (
+                        windows[k + 1][3] - windows[k + 1][2]) > GLOBAL_BATCH:  # fmt: skip
+                    _global_batch(batch)
+                    batch = []
 
     def _global_batch(windows: list[tuple[int, int, int, int]]) -> None:
         idx = np.concatenate([f0 + np.arange(w0, w1) for f0, _, w0, w1 in windows])

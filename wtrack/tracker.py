@@ -589,8 +589,11 @@ class Tracker:
                     if not np.array_equal(sl.base[s_], sl.base[h]):  # the turned start: its pose is about its base
                         sl.base[s_] = sl.base[h]
                         self._geometry_dirty = True
-            if key is not None:
-                self._limb_wins[key] = 0 if (confirmed or not limb_wins) else self._limb_wins.get(key, 0) + 1
+            if key is not None:  # a run of wins counts on; a loss, or the mirror taken, ends it
+                if confirmed or not limb_wins:
+                    self._limb_wins.pop(key, None)
+                else:
+                    self._limb_wins[key] = self._limb_wins.get(key, 0) + 1
             h = frame.hypotheses[:, 1]
             solve = solve.copy()
             solve[h] = False
