@@ -336,3 +336,28 @@ def test_offline_progress_counts_the_limb_alternatives_and_ends_at_its_total():
         assert [t for _, t in calls] == [total] * len(calls)
         assert calls[-1][0] == total and all(a < b for (a, _), (b, _) in zip(calls, calls[1:], strict=False))
         assert total == 2 * 3 + len(settings.global_steps) * GLOBAL_UNITS + (27 if settings.limb_flips else 0)
+
+
+def test_the_global_steps_read_either_solver_implementation_alike(monkeypatch):
+    """The global steps read each frame's linear system from the solver, whose implementations lay it out
+    differently (the per-thread one: H's lower triangle in [P, D, D]; the tiled one, the GPU's, run here on the CPU:
+    the full matrix padded to the tile, [P, 64, 64]). Both give the same refinement (joints within 0.01 mm)."""
+    import wtrack.offline as off
+
+    persons = [
+        PersonSpec(1.72, (-1.5, 5.0), (1.5, 5.3), motion="walk"),
+        PersonSpec(1.60, (1.2, 7.0), (-1.2, 6.5), motion="walk", phase=1.5),
+    ]
+    scene = make_scene(persons, 30, layout="body25", noise_px=4.0, seed=5)
+    tr, online = _track(scene, TrackerConfig(output_filter=False))
+    settings = OfflineSettings(sweeps=2, limb_flips=False, global_steps=(1, 2))
+    thread = refine(tr, online, tr.observation_log, settings)
+    monkeypatch.setattr(off, "choose_implementation", lambda *args, **kwargs: "tiled")
+    tiled = refine(tr, online, tr.observation_log, settings)
+    diff = max(np.abs(a.joints_cam - b.joints_cam).max() for fa, fb in zip(thread, tiled, strict=True)
+               for a, b in zip(fa, fb, strict=True))  # fmt: skip
+    assert diff < 1e-5, diff
+    # The steps did move the poses (the comparison means something): without them the joints differ.
+    plain = refine(tr, online, tr.observation_log, OfflineSettings(sweeps=2, limb_flips=False, global_steps=()))
+    assert max(np.abs(a.joints_cam - b.joints_cam).max() for fa, fb in zip(thread, plain, strict=True)
+               for a, b in zip(fa, fb, strict=True)) > 1e-3  # fmt: skip
