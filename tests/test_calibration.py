@@ -283,3 +283,29 @@ def test_a_focal_length_the_cues_agree_on_over_a_wide_range_is_not_estimated():
     est = calibrate(scene.frames, given, LayoutRoles.build(load_skeleton(), "body25"), 1.6, estimate_focal=True,
                     with_uncertainty=False)  # fmt: skip
     assert est.focal_observable is False and est.focal == given.fx
+
+
+def test_street_video_feet_stay_on_the_self_calibrated_floor_offline(tmp_path):
+    """Issue 14's street target: the real street video with no camera information (``wtrack track`` assumes 60°,
+    estimates the floor online), refined with ``--offline``: the lower ankle is within 0.10 m of the estimated floor
+    in at least 80% of the tracked person-frames (89% measured; 49% online, 78% with the 16 Gauss–Seidel sweeps the
+    refinement had before its global steps), and the people's heights differ."""
+    from .conftest import shared_path
+
+    model = shared_path("models/yolo11n_pose/yolo11n-pose.onnx")
+    video = shared_path("data/video/openpose_example/video.avi")
+    out = tmp_path / "street.json"
+    assert main(["track", str(video), "--model", str(model), "--offline", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["camera"]["estimated"] is True
+    ankles = [doc["joint_names"].index(n) for n in ("l_ankle", "r_ankle")]
+    low, heights = [], {}
+    for frame in doc["frames"]:
+        for p in frame["persons"]:
+            if p["status"] == "tracked":
+                low.append(np.asarray(p["joints_world"])[ankles, 2].min())
+                heights.setdefault(p["id"], []).append(p["height"])
+    assert len(low) > 500
+    assert np.mean(np.abs(low) < 0.10) >= 0.8, np.mean(np.abs(low) < 0.10)
+    per_person = [np.median(h) for h in heights.values()]
+    assert np.ptp(per_person) > 0.2, per_person
