@@ -333,8 +333,9 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                 inp.smooth_w.zero_()
                 if g_out is not None:
                     linearize(model, data, params, scratch)
-                    g_out[a : a + n] = scratch.arrays.grad.numpy()[:n, :D]
-                    hh = scratch.arrays.hess.numpy()[:n, :D, :D]
+                    # Only the n rows in use come back (a GPU's scratch holds C of them, 16 KB each).
+                    g_out[a : a + n] = scratch.arrays.grad[:n].numpy()[:, :D]
+                    hh = scratch.arrays.hess[:n].numpy()[:, :D, :D]
                     if scratch.implementation == "thread":  # the lower triangle only
                         hh = np.tril(hh) + np.swapaxes(np.tril(hh, -1), 1, 2)
                     h_out[a : a + n] = hh
