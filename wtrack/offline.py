@@ -422,6 +422,8 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                     batch = []
 
     def _global_batch(windows: list[tuple[int, int, int, int]]) -> None:
+        """The global step of ``windows`` (first slot of the piece, its length, window start, window end), their
+        frames linearised and evaluated together."""
         idx = np.concatenate([f0 + np.arange(w0, w1) for f0, _, w0, w1 in windows])
         at = np.cumsum([0] + [w1 - w0 for _, _, w0, w1 in windows])
         g, H = np.zeros((len(idx), D), np.float32), np.zeros((len(idx), D, D), np.float32)
@@ -429,7 +431,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
         kf = s.weight * kappa[free]
         Df = len(free)
         diag = np.arange(Df)
-        todo = []  # (window, its rows in idx, centres, current piece, step, objective now)
+        todo = []  # (window, its rows in idx, its acceleration terms' centres, its step [W, Df], objective now)
         for k, (f0, T, w0, w1) in enumerate(windows):
             rows_ = np.arange(at[k], at[k + 1])
             c = np.arange(max(1, w0 - 1), min(T - 2, w1) + 1)  # acceleration terms that hold a window frame
