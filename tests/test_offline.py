@@ -289,8 +289,8 @@ def test_an_arm_fitted_mirrored_in_depth_is_flipped_back_offline():
                     e.append(np.linalg.norm((s.joints_cam[arm] - s.joints_cam[0]) - (gt[arm] - gt[0]), axis=1).mean())
         return float(np.mean(e)) * 1e3
 
-    # The sweeps alone (no global steps: on this walker those move the whole arm track across the mirror too,
-    # 149 → 106 mm, clean 104).
+    # The sweeps alone (no global steps: on this walker those move the whole arm track across the mirror too —
+    # with 16 sweeps alone the mirrored arm stays 153 mm off, clean 105; with the default global steps 98, clean 99).
     sweeps = {"global_steps": ()}
     clean = arm_error(refine(tr, states, log, OfflineSettings(limb_flips=False, **sweeps)))
     kept = arm_error(refine(tr, states, bad, OfflineSettings(limb_flips=False, **sweeps)))
