@@ -168,8 +168,9 @@ def _banded_system(H: np.ndarray, g: np.ndarray, acc: np.ndarray, centre: np.nda
     """The normal equations of one global step over W frames of n DOFs, in LAPACK's lower banded form.
 
     Minimises Σ_t (2g_tᵀδ_t + δ_tᵀH_tδ_t) + Σ_r Σ_d k_d (a_rd + δ_{c_r−1,d} − 2δ_{c_r,d} + δ_{c_r+1,d})² over δ
-    [W, n], frame-major: H [W, n, n], g [W, n]; the acceleration terms r at window frames ``centre`` [R] (a frame
-    index outside [0, W) is held: its δ is 0) with current accelerations ``acc`` [R, n] and weights k [n].
+    [W, n], frame-major: H [W, n, n] (its lower triangle read), g [W, n]; the acceleration terms r at window
+    frames ``centre`` [R] (a frame index outside [0, W) is held: its δ is 0) with current accelerations ``acc``
+    [R, n] and weights k [n].
     Returns (ab [2n + 1, W·n], rhs [W, n]) for ``scipy.linalg.solveh_banded(ab, rhs.ravel(), lower=True)``: a
     frame's block is dense, frames one and two apart couple each DOF with itself only, so the band is 2n wide."""
     W, n = g.shape
@@ -315,7 +316,8 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
         With ``start`` (poses [len(idx), D], a slot may be listed more than once), solve from it without a motion
         term and return each row's energy instead, theta untouched and the solutions in ``start``. With ``lin``
         = (poses [n, D], g out [n, D], H out [n, D, D]): each row's energy E at the pose (no motion term) is
-        returned, and where g is given the frame's linear system (g = ½∇F, H its Gauss–Newton matrix) written."""
+        returned, and where g is given the frame's linear system (g = ½∇F, H its Gauss–Newton matrix: only its lower
+        triangle is read, the per-thread solver fills no more) written."""
         energy = np.zeros(len(idx)) if (start is not None or lin is not None) else None
         for a in range(0, len(idx), C):
             part = idx[a : a + C]
@@ -335,10 +337,7 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                     linearize(model, data, params, scratch)
                     # Only the n rows in use come back (a GPU's scratch holds C of them, 16 KB each).
                     g_out[a : a + n] = scratch.arrays.grad[:n].numpy()[:, :D]
-                    hh = scratch.arrays.hess[:n].numpy()[:, :D, :D]
-                    if scratch.implementation == "thread":  # the lower triangle only
-                        hh = np.tril(hh) + np.swapaxes(np.tril(hh, -1), 1, 2)
-                    h_out[a : a + n] = hh
+                    h_out[a : a + n] = scratch.arrays.hess[:n].numpy()[:, :D, :D]
                 solve(model, data, replace(params, iterations=0), scratch)
                 energy[a : a + n] = data.energy.numpy()[:n]
                 continue
