@@ -23,7 +23,15 @@ import warp as wp
 from .energy import normal_equations, prior_component
 from .fk import fk_person, forward_kinematics
 from .lm import DAMPING_ABS, lm_converged, lm_evaluate, lm_finish
-from .solve_tiled import BLOCK, TILE, evaluate_kernel, normal_solve_kernel, prior_sum_kernel, weighted_rows_kernel
+from .solve_tiled import (
+    BLOCK,
+    TILE,
+    add_diagonal_kernel,
+    evaluate_kernel,
+    normal_solve_kernel,
+    prior_sum_kernel,
+    weighted_rows_kernel,
+)
 from .types import Data, Kinematics, LMScratch, Model, ModelArrays, PersonInputs, SolveParams
 
 wp.set_module_options({"enable_backward": False})
@@ -74,7 +82,13 @@ def make_scratch(model: Model, capacity: int, device: wp.context.Devicelike, imp
     s.accept = z(P, int)
     s.jw, s.rw = z((Pt, T, T)), z((Pt, T))
     s.prior_h, s.prior_g = z((Pt, T)), z((Pt, T))
-    s.eye = wp.array(np.eye(T if tiled else 0, dtype=np.float32), dtype=float, device=device)
+    s.hdiag = z((Pt, T))
+    # With tiles, persons without a learned-prior component load an all-zero one (no branch around a tile load).
+    prec = model.arrays.prior_prec.numpy() if tiled else np.zeros((0, T, T), np.float32)
+    if tiled:
+        prec = np.concatenate([prec, np.zeros((1, T, T), np.float32)])
+    s.prior_prec = wp.array(prec, dtype=float, device=device)
+    s.prior_diag = wp.array(np.ascontiguousarray(np.einsum("kii->ki", prec)), dtype=float, device=device)
     return SolveScratch(implementation, s)
 
 
@@ -277,9 +291,9 @@ def _tiled_linearize(model: Model, data: Data, params: SolveParams, scratch: Sol
               outputs=[scratch.arrays], device=dev)  # fmt: skip
     sc = scratch.arrays
     wp.launch_tiled(normal_solve_kernel, dim=[data.person_capacity],
-                    inputs=[data.inputs.active, sc.accept, sc.lam, sc.jw, sc.rw, sc.prior_h, sc.prior_g, sc.eye,
-                            sc.prior_k, model.arrays.prior_prec],
-                    outputs=[sc.hess, sc.grad, sc.step], block_dim=BLOCK, device=dev)  # fmt: skip
+                    inputs=[data.inputs.active, sc.accept, sc.lam, sc.jw, sc.rw, sc.prior_h, sc.prior_g, sc.prior_k,
+                            sc.prior_prec, sc.prior_diag],
+                    outputs=[sc.hess, sc.hdiag, sc.grad, sc.step], block_dim=BLOCK, device=dev)  # fmt: skip
 
 
 def linearize(model: Model, data: Data, params: SolveParams, scratch: SolveScratch) -> None:
@@ -302,3 +316,6 @@ def linearize(model: Model, data: Data, params: SolveParams, scratch: SolveScrat
     wp.copy(sc.sigma_lin, data.inputs.sigma)
     sc.accept.fill_(1)
     _tiled_linearize(model, data, params, scratch)
+    # The solve keeps the DOF terms' diagonal apart from hess (it adds them with the damping); H holds them.
+    wp.launch(add_diagonal_kernel, dim=(data.person_capacity, sc.prior_h.shape[1]), inputs=[sc.prior_h],
+              outputs=[sc.hess], device=data.device)  # fmt: skip

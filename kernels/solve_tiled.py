@@ -36,7 +36,9 @@ from .types import Kinematics, LMScratch, ModelArrays, PersonInputs
 wp.set_module_options({"enable_backward": False})
 
 TILE = 64
-BLOCK = 64
+BLOCK = 128
+"""Threads per person in the normal-equations launch (65,536 slots on an H200: 64 / 128 / 256 threads 18.7 / 13.0 /
+16.4 ms)."""
 
 
 @wp.kernel
@@ -108,43 +110,56 @@ def weighted_rows_kernel(w_limit: float, w_pose: float, w_floor: float, w_contac
 
 
 @wp.func
-def _damp(h: float, e: float, lam: float) -> float:
-    """H + λ·diag(H) + ε·I elementwise (e is the identity's entry)."""
-    return h + e * (lam * h + DAMPING_ABS)
+def _square(x: float) -> float:
+    return x * x
 
 
 @wp.kernel
 def normal_solve_kernel(active: wp.array(dtype=int), accept_in: wp.array(dtype=int), lam_in: wp.array(dtype=float),
                         jw_in: wp.array3d(dtype=float), rw_in: wp.array2d(dtype=float),
                         prior_h_in: wp.array2d(dtype=float), prior_g_in: wp.array2d(dtype=float),
-                        eye_in: wp.array2d(dtype=float), prior_k_in: wp.array(dtype=int),
-                        prior_prec_in: wp.array3d(dtype=float), hess_out: wp.array3d(dtype=float),
-                        grad_out: wp.array2d(dtype=float), step_out: wp.array2d(dtype=float)):  # fmt: skip
-    # The LMScratch arrays one by one: tile loads take arrays, not struct members.
+                        prior_k_in: wp.array(dtype=int), prior_prec_in: wp.array3d(dtype=float),
+                        prior_diag_in: wp.array2d(dtype=float), hess_out: wp.array3d(dtype=float),
+                        hdiag_out: wp.array2d(dtype=float), grad_out: wp.array2d(dtype=float),
+                        step_out: wp.array2d(dtype=float)):  # fmt: skip
+    # The LMScratch arrays one by one: tile loads take arrays, not struct members. Few shared tiles (the Jacobian,
+    # H, its damped copy factorised in place), and no identity tile: a block's shared memory bounds how many blocks
+    # an SM holds, and with the earlier seven 16 KB tiles it held two (65,536 slots on an H200: 27.0 → 18.7 ms at 64
+    # threads, 13.0 ms at 128).
     p = wp.tid()
     if active[p] == 0 or accept_in[p] == CONVERGED:
         return
-    h = wp.tile_zeros(shape=(TILE, TILE), dtype=float)
-    g = wp.tile_zeros(shape=(TILE, 1), dtype=float)
-    if accept_in[p] != 0:
-        J = wp.tile_load(jw_in[p], shape=(TILE, TILE))
+    k = prior_k_in[p]
+    if k < 0:
+        k = prior_prec_in.shape[0] - 1  # the all-zero component
+    fresh = accept_in[p] != 0  # else the last step was rejected: the system stands, only λ changed
+    src = hess_out[p]
+    if fresh:
+        src = prior_prec_in[k]
+    h = wp.tile_load(src, shape=(TILE, TILE), storage="shared")
+    g = wp.tile_reshape(wp.tile_load(grad_out[p], shape=TILE, storage="shared"), shape=(TILE, 1))
+    ph = wp.tile_load(prior_h_in[p], shape=TILE)
+    if fresh:
+        J = wp.tile_load(jw_in[p], shape=(TILE, TILE), storage="shared")
         Jt = wp.tile_transpose(J)
-        wp.tile_matmul(Jt, J, h)
-        r = wp.tile_reshape(wp.tile_load(rw_in[p], shape=TILE), shape=(TILE, 1))
-        wp.tile_matmul(Jt, r, g)
-        h = wp.tile_diag_add(h, wp.tile_load(prior_h_in[p], shape=TILE))
-        k = prior_k_in[p]
-        if k >= 0:
-            h = h + wp.tile_load(prior_prec_in[k], shape=(TILE, TILE))
-        g = g + wp.tile_reshape(wp.tile_load(prior_g_in[p], shape=TILE), shape=(TILE, 1))
+        wp.tile_matmul(Jt, J, h)  # h = P_k + JᵀJ
+        r = wp.tile_reshape(wp.tile_load(rw_in[p], shape=TILE, storage="shared"), shape=(TILE, 1))
+        wp.tile_matmul(Jt, r, g, alpha=1.0, beta=0.0)
+        g1 = g + wp.tile_reshape(wp.tile_load(prior_g_in[p], shape=TILE), shape=(TILE, 1))
+        d = wp.tile_sum(wp.tile_map(_square, J), axis=0) + wp.tile_load(prior_diag_in[k], shape=TILE) + ph
         wp.tile_store(hess_out[p], h)
-        wp.tile_store(grad_out[p], wp.tile_reshape(g, shape=(TILE,)))
-    else:
-        h = wp.tile_load(hess_out[p], shape=(TILE, TILE))
-        g = wp.tile_reshape(wp.tile_load(grad_out[p], shape=TILE), shape=(TILE, 1))
-    lp = lam_in[p]
-    e = wp.tile_load(eye_in, shape=(TILE, TILE))
-    a = wp.tile_map(_damp, h, e, wp.tile_full(shape=(TILE, TILE), value=lp, dtype=float))
-    L = wp.tile_cholesky(a)
-    x = wp.tile_cholesky_solve(L, wp.tile_reshape(g, shape=(TILE,)) * -1.0)
+        wp.tile_store(hdiag_out[p], d)
+        wp.tile_store(grad_out[p], wp.tile_reshape(g1, shape=(TILE,)))
+    # H + λ·diag(H) + ε·I, with H = h + diag(prior_h)
+    d = wp.tile_load(hdiag_out[p], shape=TILE)
+    a = wp.tile_diag_add(h, ph + d * lam_in[p] + wp.tile_full(shape=TILE, value=DAMPING_ABS, dtype=float))
+    wp.tile_cholesky_inplace(a)
+    x = wp.tile_load(grad_out[p], shape=TILE, storage="shared") * -1.0
+    wp.tile_cholesky_solve_inplace(a, x)
     wp.tile_store(step_out[p], x)
+
+
+@wp.kernel
+def add_diagonal_kernel(d_in: wp.array2d(dtype=float), m_out: wp.array3d(dtype=float)):
+    p, i = wp.tid()
+    m_out[p, i, i] = m_out[p, i, i] + d_in[p, i]

@@ -148,7 +148,10 @@ class LMScratch:
     candidate and at the best pose [P, K]. lam: damping λ [P]. prior_best: the best pose's σ-independent cost [P].
     accept: 1 where the last step was accepted (the system must be rebuilt) [P] int. sigma_lin: σ of the next
     linearisation [px] [P]. With tiles: jw, rw: the IRLS-weighted Jacobian √ω·J [P, T, T] and residuals √ω·r
-    [P, T]; prior_h, prior_g: diagonal and gradient of the DOF terms [P, T]; eye: the identity [T, T].
+    [P, T]; prior_h, prior_g: diagonal and gradient of the DOF terms [P, T]; hess then holds JᵀJ plus the learned
+    prior's precision, without prior_h, and hdiag the diagonal of the whole H [P, T]; prior_prec: the model's
+    precisions with one all-zero component appended (the one persons without a prior load) [K_P + 1, T, T], and
+    prior_diag their diagonals [K_P + 1, T]. Per thread these are [0, ...].
     """
 
     best: wp.array2d(dtype=float)
@@ -169,7 +172,9 @@ class LMScratch:
     rw: wp.array2d(dtype=float)
     prior_h: wp.array2d(dtype=float)
     prior_g: wp.array2d(dtype=float)
-    eye: wp.array2d(dtype=float)
+    hdiag: wp.array2d(dtype=float)
+    prior_prec: wp.array3d(dtype=float)
+    prior_diag: wp.array2d(dtype=float)
 
 
 def struct_arrays(s) -> dict[str, wp.array]:
