@@ -115,6 +115,21 @@ def test_small_mocap_evaluation():
     assert res["height_mm"] < 100
 
 
+def test_the_walk_is_fitted_closely_at_zero_noise():
+    """The walk scene (a Bandai performer, shoulder joints 0.135 of stature apart against the table's 0.22) without
+    detector noise: MPJPE 32.7 mm since the shoulders' scale moves their width only; 37.3 while it scaled the
+    clavicles too, and so the shoulders' height with their width."""
+    from wtrack.eval.runner import CONFIGS, SCENES, evaluate, seed_of
+    from wtrack.eval.scenes import NoiseModel, render
+
+    shared = shared_path("data/mocap").parent.parent
+    spec = SCENES["walk"]
+    placements, camera = spec.build(shared, spec.frames)
+    scene = render("walk", placements, spec.frames, camera, NoiseModel.named("none"), seed=seed_of("walk", "none", 0))
+    res = evaluate(scene, CONFIGS["default"]())
+    assert res["tracks"] == 1 and res["mpjpe_mm"] < 35.0, res["mpjpe_mm"]
+
+
 def test_a_walker_entering_side_on_through_heavy_noise_is_not_fitted_backwards():
     """The walk scene at heavy noise (50° lens: the walker enters at the image edge, face keypoints weak): the first
     frame's facing came out backwards and the fit never recovered (MPJPE 245 mm); the new track's start turned by

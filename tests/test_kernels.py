@@ -343,9 +343,9 @@ def test_the_solve_stops_early_only_when_converged():
                 assert (scratch.arrays.accept.numpy()[active] == int(lm.CONVERGED)).any()
         np.testing.assert_allclose(out[impl, 10][0][active], out[impl, 30][0][active], rtol=2e-3)
         assert np.abs(out[impl, 10][1][active] - out[impl, 30][1][active]).max() < 0.02  # [m]
-    for n in (10, 30):
+    for n, tol in ((10, 2e-3), (30, 1e-3)):  # after 10 iterations a hand differs by 1.4 mm along the valley
         np.testing.assert_allclose(out["tiled", n][0][active], out["thread", n][0][active], rtol=1e-4)
-        assert np.abs(out["tiled", n][1][active] - out["thread", n][1][active]).max() < 1e-3  # [m]
+        assert np.abs(out["tiled", n][1][active] - out["thread", n][1][active]).max() < tol  # [m]
 
 
 def test_the_learned_prior_is_summed_over_its_non_zero_blocks():

@@ -34,7 +34,10 @@ def test_default_skeleton_size():
     assert sum(DOF_TYPES[t] for t in skel.joint_dof_type) == skel.joint_dof_total
     assert skel.dof_count - skel.joint_dof_total == 9  # scale groups, each bounded
     scaled = skel.joint_scale_dof >= 0
-    assert scaled.sum() == 25 and np.all(skel.dof_upper[skel.joint_dof_total :] <= 0.5)
+    # Every bone but the clavicles, which rise to shoulder height (see the shoulder-scale test below).
+    unscaled = {skel.joint_names[j] for j in np.flatnonzero(~scaled)}
+    assert unscaled == {"pelvis", "l_clavicle", "r_clavicle"}, unscaled
+    assert np.all(skel.dof_upper[skel.joint_dof_total :] <= 0.5)
 
 
 def test_rest_pose_is_one_stature_tall():
@@ -183,6 +186,26 @@ def test_stature_follows_the_segment_scales():
         y = skel.site_positions(jp, jr, 1.8, sites)[:, 1]
         assert skel.stature(1.8, dof) == pytest.approx(y.max() - y.min(), rel=2e-3)
     assert skel.stature(1.8, np.zeros(skel.dof_count)) == pytest.approx(1.8 * skel.rest_extent())
+
+
+def test_the_shoulder_scale_narrows_the_shoulders_without_lowering_them():
+    """scale.shoulders changes the shoulders' width only: a narrower person's shoulder joints stay level with the
+    neck (which a detector puts at the shoulders' mid-point). It used to scale the clavicles too, which rise from the
+    chest to shoulder height, so narrowing lowered the shoulders (by 5 cm at −0.4 on a 1.5 m person); the fit then
+    kept the table's width and turned the shoulders in depth (motion-capture rigs with shoulders 0.135 of stature
+    apart, against the table's 0.22, were fitted 0.33 m wide)."""
+    skel = load_skeleton()
+    base = np.array([0.0, 0.0, 0.0, 1.0])  # body frame = camera frame: y is up
+    ls, rs, neck = (skel.joint_index(n) for n in ("l_shoulder", "r_shoulder", "neck"))
+    dof = np.zeros(skel.dof_count)
+    rest, _ = skel.forward_kinematics(dof, 1.5, base)
+    dof[skel.dof_names.index("scale.shoulders")] = -0.4
+    narrow, _ = skel.forward_kinematics(dof, 1.5, base)
+    for j in (ls, rs):
+        np.testing.assert_allclose(narrow[j, 1], rest[j, 1], atol=1e-9)  # [m]
+    assert narrow[ls, 1] == pytest.approx(narrow[neck, 1], abs=0.005)
+    width = lambda p: np.linalg.norm(p[ls] - p[rs])  # noqa: E731
+    assert width(narrow) < 0.75 * width(rest)  # the lateral bones shrink by 40%, the clavicles' 2 cm stay
 
 
 def test_joint_rotations_equal_forward_kinematics():

@@ -252,7 +252,9 @@ def test_lens_distortion_is_removed_before_fitting():
         scene = make_scene(persons, 20, camera=cam, layout="body25", seed=8)
         # Without any prior the pose is barely determined and ten iterations stop where round-off led them (the
         # distorted run then differed by 0-6 mm as the factorisation's summation order changed): converge instead.
-        cfg = TrackerConfig(w_smooth=0.0, w_pose=0.0, w_prior=0.0, w_floor=0.0, w_contact=0.0, iterations=30)
+        # Since the shoulders' scale moves their width alone (a flat valley without priors), 30 were not enough
+        # either (9.4 against 14.5 mm); with 60 the two agree to 0.01 mm.
+        cfg = TrackerConfig(w_smooth=0.0, w_pose=0.0, w_prior=0.0, w_floor=0.0, w_contact=0.0, iterations=60)
         result, _ = _run(scene, cfg, give_sizes=True)
         rel, _, _ = _errors(scene, result)
         errs[name] = np.mean(rel[0]) * 1e3
@@ -552,10 +554,12 @@ def test_the_stature_prior_keeps_the_segment_scales_from_growing_the_person():
 def test_a_limb_fitted_mirrored_in_depth_is_flipped_back_by_the_limb_checks():
     """A person waving with the right arm raised, half turned from the camera, whose forearm the fit holds mirrored
     in depth from frame 20 on (the track's state mirrored, as a solve that took the wrong sign keeps it): the
-    periodic limb checks find the forearm again; without them the track keeps the mirrored one."""
+    periodic limb checks find the forearm again; without them the track keeps the mirrored one. (The mirror's margin
+    depends on the wave's phase: it wins two checks in a row by frame 40 with the clavicles in the shoulders' scale, by
+    frame 63 without, so the error is read from frame 70 on.)"""
     from wtrack.limbs import limb_chains, mirrored_limbs
 
-    scene = make_scene([PersonSpec(1.75, (0.2, 4.5), (0.2, 4.5), motion="wave", facing=-0.6)], 70, layout="body25",
+    scene = make_scene([PersonSpec(1.75, (0.2, 4.5), (0.2, 4.5), motion="wave", facing=-0.6)], 90, layout="body25",
                        noise_px=1.0, seed=3)  # fmt: skip
     arm = [scene.skeleton.joint_index("r_elbow"), scene.skeleton.joint_index("r_wrist")]
 
@@ -571,7 +575,7 @@ def test_a_limb_fitted_mirrored_in_depth_is_flipped_back_by_the_limb_checks():
                                             limb_chains(tr.skeleton))  # fmt: skip
                     hist[s] = alt[0, 4]  # limb 1 (the right arm): its lower segment mirrored
             for st in tr.update(det):
-                if st.detection >= 0 and f >= 45:
+                if st.detection >= 0 and f >= 70:
                     gt = scene.truth_joints[f][scene.truth_ids[f][st.detection]]
                     est = st.joints_cam
                     errors.append(np.linalg.norm((est[arm] - est[0]) - (gt[arm] - gt[0]), axis=1).mean() * 1e3)

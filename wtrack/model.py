@@ -167,7 +167,8 @@ def segment_information(model: Model, skeleton: Skeleton, layout: str, params, s
     scales' own table prior out, averaged over the rest pose seen from ``SEGMENT_VIEWS`` headings at 4 m with
     σ = ``sigma_fraction`` × the person's projected extent (as the tracker sets it; the result does not depend on
     the distance or the focal length). For human26 seen through BODY_25 it is about 8 for the torso and the upper
-    arm, 3 for the shoulder width and 0.3 for the hip width per frame: what the tracker needs to weigh a person's
+    arm, 0.7 for the shoulder width (their width only: it trades against a turn of the chest) and 0.3 for the hip width
+    per frame: what the tracker needs to weigh a person's
     frames as evidence for their segment lengths (``TrackerConfig.segment_memory``).
     """
     from .kernels import forward_kinematics, linearize, make_data, make_scratch, project_keypoints
