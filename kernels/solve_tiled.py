@@ -154,6 +154,8 @@ def normal_solve_kernel(active: wp.array(dtype=int), accept_in: wp.array(dtype=i
     d = wp.tile_load(hdiag_out[p], shape=TILE)
     a = wp.tile_diag_add(h, ph + d * lam_in[p] + wp.tile_full(shape=TILE, value=DAMPING_ABS, dtype=float))
     wp.tile_cholesky_inplace(a)
+    # grad_out[p] was stored above by each thread's own register elements and is read back block-wide: the barriers
+    # inside tile_diag_add and the factorisation order the two (hdiag's round trip stays within each thread).
     x = wp.tile_load(grad_out[p], shape=TILE, storage="shared") * -1.0
     wp.tile_cholesky_solve_inplace(a, x)
     wp.tile_store(step_out[p], x)
