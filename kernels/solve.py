@@ -84,9 +84,9 @@ def make_scratch(model: Model, capacity: int, device: wp.context.Devicelike, imp
     s.prior_h, s.prior_g = z((Pt, T)), z((Pt, T))
     s.hdiag = z((Pt, T))
     # With tiles, persons without a learned-prior component load an all-zero one (no branch around a tile load).
-    prec = model.arrays.prior_prec.numpy() if tiled else np.zeros((0, T, T), np.float32)
+    prec = np.zeros((0, T, T), np.float32)
     if tiled:
-        prec = np.concatenate([prec, np.zeros((1, T, T), np.float32)])
+        prec = np.concatenate([model.arrays.prior_prec.numpy(), np.zeros((1, T, T), np.float32)])
     s.prior_prec = wp.array(prec, dtype=float, device=device)
     s.prior_diag = wp.array(np.ascontiguousarray(np.einsum("kii->ki", prec)), dtype=float, device=device)
     return SolveScratch(implementation, s)
