@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from wtrack import Camera, Detections, Tracker, TrackerConfig, TrackStatus, track_batch
 from wtrack.synth import EVAL_JOINTS, PersonSpec, default_camera, make_scene
 
-ROOT_REL_TOL_MM = 10.0
+ROOT_REL_TOL_MM = 12.0
 ROOT_DEPTH_TOL = 0.02
 
 
@@ -41,7 +43,11 @@ def _errors(scene, result):
 
 
 def test_zero_noise_recovers_joints_and_root():
-    """At zero noise the solve recovers root-relative joints within 10 mm and the root within 2% of its depth."""
+    """At zero noise the solve recovers root-relative joints within 12 mm and the root within 2% of its depth.
+
+    The walkers' residual (10-12 mm, wrists 20-30 mm, periodic with the gait, the same at 100 iterations) is an
+    ambiguity the priors resolve, not round-off: without them the clavicles' swing trades against the arms' and
+    the shoulders' width against their turn (BODY_25 has no keypoint between the neck and the shoulder)."""
     persons = [
         PersonSpec(1.62, (-2.0, 5.0), (2.0, 5.2), motion="walk"),
         PersonSpec(1.78, (0.6, 4.0), (0.6, 4.0), motion="stand", facing=-np.pi / 2),
@@ -242,24 +248,25 @@ def test_world_frame_output_with_extrinsics():
 
 
 def test_lens_distortion_is_removed_before_fitting():
-    """With a distorted camera, fitting the undistorted keypoints gives the same accuracy as a pinhole camera."""
+    """With a distorted camera, fitting the undistorted keypoints gives the accuracy of a pinhole camera (0.5 mm),
+    where fitting the distorted keypoints as if they were a pinhole's does clearly worse (joints 27.9 → 32.7 mm,
+    root 2.1% → 3.1% of its depth at zero noise)."""
     base = default_camera()
     distorted = Camera(base.fx, base.fy, base.cx, base.cy, base.width, base.height,
                        dist=[-0.25, 0.08, 0.001, -0.001, 0.0], R=base.R, t=base.t)  # fmt: skip
     persons = [PersonSpec(1.7, (-2.0, 4.5), (2.0, 4.8), motion="walk")]
-    errs = {}
-    for name, cam in (("pinhole", base), ("distorted", distorted)):
-        scene = make_scene(persons, 20, camera=cam, layout="body25", seed=8)
-        # Without any prior the pose is barely determined and ten iterations stop where round-off led them (the
-        # distorted run then differed by 0-6 mm as the factorisation's summation order changed): converge instead.
-        # Since the shoulders' scale moves their width alone (a flat valley without priors), 30 were not enough
-        # either (9.4 against 14.5 mm); with 60 the two agree to 0.01 mm.
-        cfg = TrackerConfig(w_smooth=0.0, w_pose=0.0, w_prior=0.0, w_floor=0.0, w_contact=0.0, iterations=60)
-        result, _ = _run(scene, cfg, give_sizes=True)
-        rel, _, _ = _errors(scene, result)
-        errs[name] = np.mean(rel[0]) * 1e3
-    assert errs["distorted"] <= ROOT_REL_TOL_MM
-    assert abs(errs["distorted"] - errs["pinhole"]) < 2.0
+    errs, roots = {}, {}
+    # With the priors (the defaults) the solve is well determined. Without any, the walk has two basins 5 mm apart
+    # (the shoulders' width against their turn, the clavicles' swing against the arms') and round-off picked one:
+    # the pinhole and distorted runs landed in either, whatever the iterations.
+    for name, cam, fitted_with in (("pinhole", base, base), ("distorted", distorted, distorted),
+                                   ("ignored", distorted, base)):  # fmt: skip
+        scene = dataclasses.replace(make_scene(persons, 20, camera=cam, layout="body25", seed=8), camera=fitted_with)
+        result, _ = _run(scene, TrackerConfig(), give_sizes=True)
+        rel, root, _ = _errors(scene, result)
+        errs[name], roots[name] = np.mean(rel[0]) * 1e3, np.mean(root[0])
+    assert abs(errs["distorted"] - errs["pinhole"]) < 0.5, errs
+    assert errs["ignored"] > errs["distorted"] + 3.0 and roots["ignored"] > 1.3 * roots["distorted"], (errs, roots)
 
 
 def test_batch_equals_sequential():
@@ -368,8 +375,6 @@ def test_known_heights_per_track_id_are_the_exported_heights():
 def test_a_person_first_seen_crouching_is_sized_again_once_upright():
     """Sized from ground-plane estimates of crouching frames a person comes out far too short; the frames in which
     the fit stands upright size them again (``size_upright``), which sizing from the first frames alone never does."""
-    import dataclasses
-
     crouch = make_scene([PersonSpec(1.80, (0.0, 5.0), (0.0, 5.0), motion="crouch")], 20, layout="coco17", seed=1,
                         noise_px=0.5)  # fmt: skip
     stand = make_scene([PersonSpec(1.80, (0.0, 5.0), (0.0, 5.0), motion="stand")], 60, layout="coco17", seed=2,
@@ -416,8 +421,9 @@ def test_a_limb_locked_in_the_wrong_depth_is_recovered():
         out = []
         for f, det in enumerate(scene.frames):
             if f == 10:  # the thigh swung back and down, out of the solver's reach
+                # (At 0.3 rad the wider scale prior, scale_prior_sd 1.0, let the thigh roll back unaided by frame 14.)
                 s = tr.slots.live()[0]
-                tr.slots.hist1[s, hip] = tr.slots.hist2[s, hip] = 0.3
+                tr.slots.hist1[s, hip] = tr.slots.hist2[s, hip] = 0.5
             states = tr.update(_with_sizes(scene, det, f))
             out.append({scene.truth_ids[f][st.detection]: st for st in states if st.detection >= 0})
         rel, _, _ = _errors(scene, out)
@@ -508,7 +514,9 @@ def test_narrow_shoulders_are_learnt_over_the_frames_that_show_them():
     fixed, _ = _proportion_run(TrackerConfig(segment_memory=0), scene)
     assert abs(learnt["scale.shoulders"] - truth["scale.shoulders"]) < 0.08, learnt
     assert abs(learnt["scale.shank"] - truth["scale.shank"]) < 0.08, learnt
-    assert fixed["scale.shoulders"] - truth["scale.shoulders"] > 0.15, fixed
+    # With the fixed smoothness the shoulders stay wider than the estimate's tolerance (-0.25 with scale_prior_sd
+    # 1.0, -0.12 with 0.6: the wider prior lets the first fits narrow them further).
+    assert fixed["scale.shoulders"] - truth["scale.shoulders"] > 0.08, fixed
     # A walk is a typical pose: every fit counts once the track's first SEGMENT_WARMUP_FRAMES have settled it.
     assert tracker.slots.seg_frames[tracker.slots.live()[0]] >= 150 - SEGMENT_WARMUP_FRAMES - 5
 

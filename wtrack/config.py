@@ -60,8 +60,13 @@ class TrackerConfig:
     """Refine each person's segment lengths (torso, limbs, shoulder and hip width) within the skeleton's bounds over
     time (not in the paper: its preset keeps the table lengths). Real people and mocap rigs depart from the table
     means by 5–15% per segment, and a monocular fit otherwise absorbs the mismatch by tilting limbs in depth."""
-    scale_prior_sd: float = 0.6
-    """Standard deviation of the prior pulling segment scales to the table (fraction of the table length)."""
+    scale_prior_sd: float = 1.0
+    """Standard deviation of the prior pulling segment scales to the table (fraction of the table length; each
+    scale stays within its skeleton's range whatever the prior). On wtrack eval (three noise draws, 15 scenes) 0.6 →
+    1.0 gives MPJPE 57.8 / 66.2 / 77.8 → 56.9 / 64.1 / 77.3 mm online and 50.2 / 53.4 / 63.3 → 49.2 / 51.5 / 63.5
+    offline at low / realistic / heavy noise: the rigs' proportions (shoulders 0.65 of the table's width) are far
+    from the table, and the per-track estimate over the frames (``segment_memory``) already weighs the table as
+    ``segment_prior_frames`` frames of evidence."""
     smooth_scale_step: float = 0.01
     """Per-frame change of a segment scale that costs as much smoothness as one radian (scales settle slowly). At
     0.003 a track's scales were fixed by its first few fits (a walker entering through the image's edge kept a
