@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from wtrack import Tracker, TrackerConfig
-from wtrack.offline import ObservationLog, OfflineSettings, _acceleration_targets, _banded_system, refine
+from wtrack.offline import (
+    GLOBAL_DAMPING,
+    ObservationLog,
+    OfflineSettings,
+    _acceleration_targets,
+    _banded_system,
+    _bordered_step,
+    refine,
+)
 from wtrack.skeleton import load_skeleton
 from wtrack.synth import EVAL_JOINTS, PersonSpec, make_scene
 
@@ -83,12 +92,79 @@ def test_the_global_step_system_is_the_dense_one():
     np.testing.assert_allclose(solveh_banded(ab, rhs.reshape(-1), lower=True), np.linalg.solve(A, b), rtol=1e-9)
 
 
+def test_the_bordered_step_is_the_dense_one():
+    """The global step with segment scales shared by the window's frames, solved through their Schur complement,
+    equals the dense solve of the whole system: W frames of n per-frame DOFs and S scales (the last DOFs), each
+    frame's linear system over all n + S, acceleration terms on the per-frame DOFs, the scales' prior counted once
+    instead of W times and the table's evidence added, the scales' block damped as the frames' blocks are."""
+    rng = np.random.default_rng(2)
+    W, n, S = 5, 4, 2
+    D = n + S
+    H = np.stack([(lambda a: a @ a.T + np.eye(D))(rng.normal(size=(D, D))) for _ in range(W)])
+    g = rng.normal(size=(W, D))
+    free, sidx = np.arange(n), np.arange(n, D)
+    k = rng.uniform(0.5, 2.0, n)
+    centre = np.arange(-1, W + 1)
+    acc = rng.normal(size=(len(centre), n))
+    Q, table, sc = np.diag(rng.uniform(0.1, 0.3, S)), rng.uniform(1.0, 3.0, S), rng.normal(size=S) * 0.1
+    ab, rhs = _banded_system(H[:, :n, :n], g[:, :n], acc, centre, k)
+    step, dscale = _bordered_step(ab, rhs, np.tril(H), g, free, sidx, Q, table, sc, W)
+    # The dense system over [δ_0, ..., δ_{W-1}, Δs].
+    N = W * n + S
+    A, b = np.zeros((N, N)), np.zeros(N)
+    A[: W * n, : W * n] = _banded_to_dense(ab, W * n)
+    b[: W * n] = rhs.reshape(-1)
+    for t in range(W):
+        A[t * n : (t + 1) * n, W * n :] = H[t][:n, n:]
+        A[W * n :, t * n : (t + 1) * n] = H[t][n:, :n]
+    C = H[:, n:, n:].sum(0) - (W - 1) * Q + np.diag(table)
+    C[np.diag_indices(S)] = C[np.diag_indices(S)] * (1.0 + GLOBAL_DAMPING) + 1e-6
+    A[W * n :, W * n :] = C
+    b[W * n :] = -g[:, n:].sum(0) + (W - 1) * Q @ sc - table * sc
+    want = np.linalg.solve(A, b)
+    np.testing.assert_allclose(step.reshape(-1), want[: W * n], rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(dscale, want[W * n :], rtol=1e-8, atol=1e-10)
+
+
+def _banded_to_dense(ab: np.ndarray, N: int) -> np.ndarray:
+    """The symmetric matrix [N, N] of LAPACK's lower banded form ``ab``."""
+    A = np.zeros((N, N))
+    for d in range(ab.shape[0]):
+        i = np.arange(N - d)
+        A[i + d, i] = ab[d, : N - d]
+        A[i, i + d] = ab[d, : N - d]
+    return A
+
+
+def test_the_offline_refinement_estimates_the_segment_lengths_from_all_frames():
+    """A walker whose shoulder joints are 0.65 of the table's apart and whose shanks are 12% long, tracked for two
+    seconds: online the segment estimate is still on its way (shoulders -0.30, shanks +0.06 at the last frame);
+    the refinement's global steps estimate one set from all frames at once and come closer for both (-0.32,
+    +0.10), and the joints with them (76 → 66 mm); ``OfflineSettings.scales=False`` keeps the online estimate."""
+    truth = {"scale.shoulders": -0.35, "scale.shank": 0.12}
+    scene = make_scene([PersonSpec(1.70, (0.6, 9.0), (-0.6, 3.5), motion="walk", proportions=truth)], 60,
+                       noise_px=2.0, seed=1)  # fmt: skip
+    tr, online = _track(scene, TrackerConfig())
+    names = tr.skeleton.dof_names
+
+    def last(states):
+        st = [s for f in states for s in f][-1]
+        return {k: float(st.dof[names.index(k)]) for k in truth}
+
+    joint = refine(tr, online, tr.observation_log)
+    held = refine(tr, online, tr.observation_log, OfflineSettings(scales=False))
+    assert last(held) == pytest.approx(last(online), abs=1e-5)  # (the log keeps the fits in float32)
+    for k, v in truth.items():
+        assert abs(last(joint)[k] - v) < abs(last(held)[k] - v) - 0.015, (k, last(joint), last(held))
+    assert _errors(scene, joint)[0][0] < _errors(scene, held)[0][0] - 5.0
+
+
 def test_the_global_steps_smooth_what_few_sweeps_leave(monkeypatch):
     """With few Gauss–Seidel sweeps (each frame solved with its neighbours held, so smoothness spreads one frame a
     sweep) the refinement has not converged; global steps, which solve every frame's linearised energy and the
     acceleration terms at once, take each person's joints closer to the truth and to less jitter (two walkers:
-    4 sweeps 21.8 / 22.7 mm and 4.8 / 6.2 mm/frame², with two global steps 19.0 / 20.1 and 2.6 / 2.8 (in windows
-    of 16 frames 18.6 / 21.0 and 2.6 / 2.9); 32 sweeps alone 19.0 / 20.3 and 2.8 / 3.2)."""
+    4 sweeps 23.7 / 24.3 mm and 4.8 / 6.3 mm/frame², with two global steps 21.1 / 19.9 and 2.5 / 2.7; with the
+    segment scales held 21.7 / 20.7, and in windows of 16 frames 21.2 / 21.0 and 2.6 / 2.8)."""
     persons = [
         PersonSpec(1.72, (-1.5, 5.0), (1.5, 5.3), motion="walk"),
         PersonSpec(1.60, (1.2, 7.0), (-1.2, 6.5), motion="walk", phase=1.5),
@@ -101,11 +177,14 @@ def test_the_global_steps_smooth_what_few_sweeps_leave(monkeypatch):
     for pid in rel_few:
         assert acc_steps[pid] < 0.7 * acc_few[pid], (pid, acc_few[pid], acc_steps[pid])
         assert rel_steps[pid] < rel_few[pid] - 0.5, (pid, rel_few[pid], rel_steps[pid])
-    # A long track goes window by window, the frames outside held: windows of 16 frames do about as well.
+    # A long track goes window by window, the frames outside held: windows of 16 frames do about as well (its
+    # segment scales held, as they are in a piece longer than a window).
     import wtrack.offline as off
 
+    held = OfflineSettings(sweeps=4, limb_flips=False, global_steps=(2, 4), scales=False)
+    rel_steps = _errors(scene, refine(tr, online, tr.observation_log, held))[0]
     monkeypatch.setattr(off, "GLOBAL_WINDOW", 16)
-    windowed = refine(tr, online, tr.observation_log, OfflineSettings(sweeps=4, limb_flips=False, global_steps=(2, 4)))
+    windowed = refine(tr, online, tr.observation_log, held)
     rel_w, acc_w = _errors(scene, windowed)
     for pid in rel_few:
         assert acc_w[pid] < 0.8 * acc_few[pid] and abs(rel_w[pid] - rel_steps[pid]) < 1.0, (pid, acc_w, rel_w)

@@ -6,8 +6,9 @@ problem over all its frames,
     min_θ Σ_t F_t(θ_t) + λ Σ_t ‖θ_{t−1} − 2θ_t + θ_{t+1}‖²_S
 
 (F_t the per-frame energy of :mod:`wtrack.kernels.energy` — fit, limits, pose prior, floor — and S the smoothness
-term's per-DOF weights), with one set of segment lengths per person (the median of its online estimates) and the
-frames in which it was lost (unmatched between two matches) filled in by the motion term alone. The acceleration
+term's per-DOF weights), with one set of segment lengths per person — started from the tracker's last estimate and
+estimated by the global steps (below) from all the person's frames at once — and the frames in which it was lost
+(unmatched between two matches) filled in by the motion term alone. The acceleration
 penalty, unlike the online constant-velocity term, costs nothing for steady motion and uses the frames after t.
 
 It is solved by block Gauss–Seidel over frames: frames three apart do not share a term, so each sweep solves all
@@ -16,7 +17,7 @@ for c = 0, 1, 2. Each solve is the online solver itself with the motion target �
 minimiser of the acceleration terms that involve θ_t (``smooth_w`` = λ·c_t, ``dof_pred`` = m_t). Sweeps spread
 smoothness one frame at a time, so between them each track piece takes *global steps*: one Gauss–Newton step of the
 whole objective over all its frames at once (the solver's linearisation of every frame, the acceleration terms
-exact; a banded linear system), kept where the objective falls.
+exact; a banded linear system, bordered by the piece's segment scales), kept where the objective falls.
 
 Before the sweeps, every observed frame is also solved from its arms and legs mirrored in depth
 (:mod:`wtrack.limbs`): both signs of a limb project alike and a local solve never crosses from one to the other, so
@@ -133,6 +134,10 @@ class OfflineSettings:
     8 and 12 / before 4, 8, 12 and after 16 / 8 sweeps with steps before 2, 4, 6 and after 8 (the default): MPJPE
     60.1 / 57.9 / 57.6 / 57.6 mm, root error 109 / 95 / 92 / 92 mm, acceleration error 7.1 / 6.0 / 6.0 / 6.0
     mm/frame²; CPU time per frame for 8 persons 45-49 / 47-53 / 51-53 / 34-36 ms."""
+    scales: bool = True
+    """The global steps also estimate each track piece's one set of segment scales from all its frames at once (a
+    bundle adjustment; pieces up to ``GLOBAL_WINDOW`` frames), where the tracker estimates them over the frames
+    (``TrackerConfig.segment_memory``); False keeps the tracker's last estimate."""
     flip_switch: float = 0.02
     """What a change of choice from one frame to the next costs (fraction of Σw): the choice is made per track
     over all its frames at once, so a run of frames that each prefer the mirror a little outweighs one that
@@ -191,6 +196,30 @@ def _banded_system(H: np.ndarray, g: np.ndarray, acc: np.ndarray, centre: np.nda
             ok = ok1 & (f2 >= 0) & (f2 < W)
             ab[(o1 - o2) * n, f2[ok][:, None] * n + d[None, :]] += coef[o1] * coef[o2] * k
     return ab, rhs
+
+
+def _bordered_step(ab: np.ndarray, rhs: np.ndarray, H: np.ndarray, g: np.ndarray, free: np.ndarray,
+                   sidx: np.ndarray, Q: np.ndarray, table: np.ndarray, sc: np.ndarray,
+                   W: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The global step with the piece's segment scales shared by its W frames: the banded system of the per-frame
+    DOFs (``ab``, ``rhs`` [W, n] of :func:`_banded_system`) bordered by the S scales, solved by their Schur
+    complement. H [W, D, D] (lower triangle; the scales are the last DOFs, so each frame's scale rows hold its
+    scale × pose block), g [W, D] the frames' linear systems; the prior Q [S, S] counts once instead of W times
+    and the table ``table`` [S] (its precision as evidence) once, at the scales ``sc`` [S].
+    Returns (the per-frame step [W, n], the scales' step [S])."""
+    n, S = len(free), len(sidx)
+    B = H[:, sidx][:, :, free].astype(np.float64)  # [W, S, n]: scale rows, pose columns (below the diagonal)
+    B = B.transpose(0, 2, 1).reshape(W * n, S)
+    Hss = H[:, sidx][:, :, sidx].astype(np.float64).sum(0)
+    Hss = np.tril(Hss) + np.tril(Hss, -1).T
+    C = Hss - (W - 1) * Q + np.diag(table)
+    C[np.diag_indices(S)] = C[np.diag_indices(S)] * (1.0 + GLOBAL_DAMPING) + 1e-6
+    rhs_s = -g[:, sidx].astype(np.float64).sum(0) + (W - 1) * Q @ sc - table * sc
+    X = solveh_banded(ab, np.column_stack([rhs.reshape(-1), B]), lower=True)
+    Xp, XB = X[:, 0], X[:, 1:]
+    schur = C - B.T @ XB
+    dscale = np.linalg.solve(schur, rhs_s - B.T @ Xp)
+    return (Xp - XB @ dscale).reshape(W, n), dscale
 
 
 def _acceleration_targets(theta: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -285,8 +314,9 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             if o is not None:
                 obs[first[i] + j], w[first[i] + j], sigma[first[i] + j] = o
         observed = w[sl].sum(1) > 0
-        # One set of segment lengths per person: where the tracker estimates them over the frames as evidence grows
-        # (TrackerConfig.segment_memory), its last one, which rests on the most frames (wtrack eval, three noise
+        # One set of segment lengths per person, to start from (the global steps estimate it from all the frames):
+        # where the tracker estimates them over the frames as evidence grows (TrackerConfig.segment_memory), its last
+        # one, which rests on the most frames (wtrack eval, three noise
         # seeds: MPJPE 58.6 / 66.0 → 58.3 / 65.9 mm at low / realistic noise against the median, heights 42 → 38 /
         # 41 mm); else the median of its online estimates over its matched frames.
         if tracker._segment_info is not None:
@@ -397,8 +427,25 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
     alpha = s.weight_translation / s.weight
     kappa = model.arrays.dof_smooth.numpy().astype(np.float64)
     kappa = np.where(translation, alpha * kappa, kappa)  # the acceleration term's per-DOF weights (× λ)
-    free = np.flatnonzero(~scale)  # segment lengths stay the person's
+    free = np.flatnonzero(~scale)  # per frame; the segment lengths are the person's, one set per piece
+    sidx = np.flatnonzero(scale)
     lower, upper = model.arrays.dof_lower.numpy(), model.arrays.dof_upper.numpy()
+    # The global step also moves the piece's one set of segment scales, estimated over all its frames at once (a
+    # bundle adjustment) where the tracker estimates them over the frames (TrackerConfig.segment_memory). Every
+    # frame's energy holds the table's prior on the scales, so over W frames it would count W times; the step's
+    # objective counts it once and, as online, adds the table as ``segment_prior_frames`` frames of evidence (each
+    # scale's information per frame times that). The stature block (``TrackerConfig.stature_prior``) keeps its
+    # weight in every frame: the stature is the size's (the ground plane's), which the limbs cannot check —
+    # counted once, the 15 scenes' heights went 30 → 33 mm off (behind 9 → 31).
+    joint_scales = s.scales and tracker._segment_info is not None and len(sidx) > 0
+    if joint_scales:
+        Q = np.diag(model.arrays.dof_prior.numpy()[sidx].astype(np.float64))
+        table = tracker.config.segment_prior_frames * tracker._segment_info.astype(np.float64)
+
+    def scale_correction(sc: np.ndarray, W: int) -> float:
+        """What the step's objective adds to the W frames' summed energies at segment scales ``sc``: the table's prior
+        counted once instead of W times, the table as evidence."""
+        return float(-(W - 1) * sc @ Q @ sc + table @ sc**2)
 
     def global_step() -> None:
         """One Gauss–Newton step of the whole objective per track piece (or window of GLOBAL_WINDOW frames, the
@@ -439,12 +486,22 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             Hf = H[rows_][:, free][:, :, free].astype(np.float64)
             Hf[:, diag, diag] = Hf[:, diag, diag] * (1.0 + GLOBAL_DAMPING) + 1e-6
             ab, rhs = _banded_system(Hf, g[rows_][:, free].astype(np.float64), acc, c - w0, kf)
+            W = w1 - w0
+            # (A piece longer than a window keeps its scales: its windows would share them.)
+            whole = joint_scales and w0 == 0 and w1 == T
+            sc0 = theta[f0, sidx].astype(np.float64) if whole else None
             try:
-                step = solveh_banded(ab, rhs.reshape(-1), lower=True).reshape(w1 - w0, Df)
+                if whole:
+                    step, dscale = _bordered_step(ab, rhs, H[rows_], g[rows_], free, sidx, Q, table, sc0, W)
+                else:
+                    step = solveh_banded(ab, rhs.reshape(-1), lower=True).reshape(W, Df)
+                    dscale = None
             except (LinAlgError, ValueError):
                 continue
             phi0 = float((wsum[idx[rows_]] - e0[rows_]).sum() + (kf * acc**2).sum())
-            todo.append((k, rows_, c, step, phi0))
+            if whole:
+                phi0 += scale_correction(sc0, W)
+            todo.append((k, rows_, c, step, phi0, dscale))
         for frac in (1.0, 0.5, 0.25):
             if not todo:
                 break
@@ -453,6 +510,8 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
                 f0, T, w0, w1 = windows[t[0]]
                 trial = theta[f0 : f0 + T].copy()
                 trial[w0:w1, free] = np.clip(trial[w0:w1, free] + frac * t[3], lower[free], upper[free])
+                if t[5] is not None:
+                    trial[:, sidx] = np.clip(trial[0, sidx] + frac * t[5], lower[sidx], upper[sidx])
                 trials.append(trial)
                 poses.append(trial[w0:w1])
             rows_all = np.concatenate([t[1] for t in todo])
@@ -461,10 +520,13 @@ def refine(tracker, states: list[list[PersonState]], log: ObservationLog,
             e1[rows_all] = run(idx[rows_all], None, None, lin=(poses, None, None))
             left = []
             for t, trial in zip(todo, trials, strict=True):
-                k, rows_, c, _, phi0 = t
+                k, rows_, c, _, phi0, dscale = t
                 f0, _, w0, w1 = windows[k]
                 acc = (trial[c - 1] - 2.0 * trial[c] + trial[c + 1])[:, free]
-                if float((wsum[idx[rows_]] - e1[rows_]).sum() + (kf * acc**2).sum()) < phi0:
+                phi1 = float((wsum[idx[rows_]] - e1[rows_]).sum() + (kf * acc**2).sum())
+                if dscale is not None:
+                    phi1 += scale_correction(trial[0, sidx].astype(np.float64), w1 - w0)
+                if phi1 < phi0:
                     theta[f0 + w0 : f0 + w1] = trial[w0:w1]
                 else:
                     left.append(t)
