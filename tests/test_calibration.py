@@ -285,17 +285,15 @@ def test_a_focal_length_the_cues_agree_on_over_a_wide_range_is_not_estimated():
     assert est.focal_observable is False and est.focal == given.fx
 
 
-def test_street_video_feet_stay_on_the_self_calibrated_floor_offline(tmp_path):
-    """Issue 14's street target: the real street video with no camera information (``wtrack track`` assumes 60°,
-    estimates the floor online), refined with ``--offline``: the lower ankle is within 0.10 m of the estimated floor
-    in at least 80% of the tracked person-frames (89% measured; 49% online, 78% with the 16 Gauss–Seidel sweeps the
-    refinement had before its global steps), and the people's heights differ."""
+def _street_feet(tmp_path, *extra: str) -> tuple[float, list[float], str]:
+    """The street video through ``wtrack track`` (no camera information): the share of tracked person-frames whose
+    lower ankle is within 0.10 m of the estimated floor, the per-person median heights, and stderr."""
     from .conftest import shared_path
 
     model = shared_path("models/yolo11n_pose/yolo11n-pose.onnx")
     video = shared_path("data/video/openpose_example/video.avi")
     out = tmp_path / "street.json"
-    assert main(["track", str(video), "--model", str(model), "--offline", "--out", str(out), "--quiet"]) == 0
+    assert main(["track", str(video), "--model", str(model), "--out", str(out), "--quiet", *extra]) == 0
     doc = json.loads(out.read_text())
     assert doc["camera"]["estimated"] is True
     ankles = [doc["joint_names"].index(n) for n in ("l_ankle", "r_ankle")]
@@ -306,6 +304,26 @@ def test_street_video_feet_stay_on_the_self_calibrated_floor_offline(tmp_path):
                 low.append(np.asarray(p["joints_world"])[ankles, 2].min())
                 heights.setdefault(p["id"], []).append(p["height"])
     assert len(low) > 500
-    assert np.mean(np.abs(low) < 0.10) >= 0.8, np.mean(np.abs(low) < 0.10)
-    per_person = [np.median(h) for h in heights.values()]
-    assert np.ptp(per_person) > 0.2, per_person
+    return float(np.mean(np.abs(np.array(low)) < 0.10)), [float(np.median(h)) for h in heights.values()]
+
+
+def test_street_video_feet_stay_on_the_self_calibrated_floor_offline(tmp_path):
+    """Issue 14's street target: the real street video with no camera information (``wtrack track`` assumes 60°,
+    detects every frame and estimates the floor from all of them), refined with ``--offline``: the lower ankle is
+    within 0.10 m of the estimated floor in at least 80% of the tracked person-frames, and the people's heights
+    differ."""
+    share, heights = _street_feet(tmp_path, "--offline")
+    assert share >= 0.8, share
+    assert np.ptp(heights) > 0.2, heights
+
+
+def test_a_recorded_video_is_calibrated_from_all_its_frames(tmp_path, capsys):
+    """A recorded video without camera information is detected first and its floor estimated from all the frames,
+    as keypoint input is: the online fits are then all made under the one floor they are exported in. Estimated
+    while tracking (``--online-calibration``, what a webcam gets), the first seconds are fitted with no floor and
+    later ones under earlier estimates, and in the final estimate's world frame their feet float and sink: on the
+    street video 77% of the tracked lower ankles are within 0.10 m of the floor against 37%."""
+    share, _ = _street_feet(tmp_path)
+    assert "floor estimated from the whole input" in capsys.readouterr().err
+    online, _ = _street_feet(tmp_path, "--online-calibration")
+    assert share >= 0.72 and online < share - 0.2, (share, online)

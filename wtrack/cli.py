@@ -214,8 +214,9 @@ def _camera(args, size: tuple[int, int]):
 
 def _self_calibration(args, camera, cfg, layout: str, keypoints):
     """Decide what is estimated from the people seen: the floor when the camera has no extrinsics, the focal length
-    too when only the image size is known. Keypoint input is calibrated offline, from all its frames, before
-    tracking; a video or webcam online, by the tracker. Returns the camera and the config to track with."""
+    too when only the image size is known. Keypoint input, and a recorded video detected first (``keypoints``: its
+    detections), are calibrated from all their frames before tracking; a webcam, or a video with live outputs,
+    online, by the tracker. Returns the camera and the config to track with."""
     from .calibration import calibrate
     from .roles import LayoutRoles
 
@@ -353,6 +354,7 @@ def cmd_track(args) -> int:
         use_pipeline = args.pipeline if args.pipeline is not None else detector.on_gpu
         images = True
     camera = _camera(args, size)
+    stopped_detecting, detected, t_detect = None, None, 0.0
     if images:
         motion = None
         if args.camera_motion == "rotating":
@@ -360,7 +362,21 @@ def cmd_track(args) -> int:
 
             motion = CameraRotation(camera)  # the intrinsics as given: the floor found later does not change them
         frames = (pipelined if use_pipeline else sequential)(source, detector, args.max_frames, motion=motion)
-    camera, cfg = _self_calibration(args, camera, cfg, layout, seq if args.keypoints else None)
+        if _detect_first(args, camera, outputs, streaming, motion):
+            # A recorded video whose floor is to be found: every frame is detected first and the floor estimated
+            # from all of them, as for keypoint input. Estimated online instead, the fits before the estimate
+            # (the first seconds, sized as the population's mean, no floor) and under each earlier estimate are
+            # exported in the final estimate's world frame, where their feet float and sink: on the street
+            # video 37% of the tracked lower ankles within 0.10 m of the floor, against 71% so.
+            t_detect = time.perf_counter()
+            items, stopped_detecting = _detect_all(frames, total, not args.quiet)
+            t_detect = time.perf_counter() - t_detect
+            frames = ((det, None, d_ms, dec) for det, d_ms, dec in items)
+            from .io.keypoints import KeypointSequence
+
+            detected = KeypointSequence([det for det, _, _ in items], layout, str(args.input), fps)
+            total = len(detected)
+    camera, cfg = _self_calibration(args, camera, cfg, layout, seq if args.keypoints else detected)
     cfg = _with_fps(cfg, args, fps)
     tracker = Tracker(camera, cfg, skeleton=args.skeleton, layout=layout, device=device)
     if images is None and outputs.preview is not None:
@@ -375,6 +391,10 @@ def cmd_track(args) -> int:
         for stream in streams:
             stream.close()
     summary.pipelined = bool(images and use_pipeline)
+    if stopped_detecting:
+        summary.interrupted, summary.signal = True, stopped_detecting
+    if detected is not None and summary.fps:  # end to end: the detection pass before the tracking loop counts too
+        summary.fps = summary.frames / (t_detect + summary.frames / summary.fps)
     for line in summary.lines():
         print(line)
     for line in _stream_lines(streams):
@@ -395,6 +415,37 @@ def cmd_track(args) -> int:
         webcam = args.input is not None and str(args.input).isdigit()
         return 0 if webcam and signum == signal.SIGINT else 128 + int(signum)
     return 0
+
+
+def _detect_first(args, camera, outputs, streaming: bool, motion) -> bool:
+    """Whether a video's frames are all detected before tracking, so that the floor is estimated from all of them:
+    a recorded video (not a webcam) whose camera has no extrinsics and is to be self-calibrated, with nothing live
+    (no --serve, --vmc, --preview) and a still camera; ``--online-calibration`` keeps the online estimate."""
+    webcam = args.input is not None and str(args.input).isdigit()
+    return not (webcam or streaming or motion is not None or outputs.preview is not None or camera.has_extrinsics
+                or args.no_calibration or args.online_calibration)  # fmt: skip
+
+
+def _detect_all(frames, total: int | None, progress: bool) -> tuple[list[tuple], int | None]:
+    """Every (detections, detection ms, decode ms) of ``frames``, with progress; Ctrl-C or SIGTERM ends the
+    detection early (what was detected is tracked and written). Returns them and the signal that stopped it."""
+    from .pipeline import Progress, Stop, StopSignals
+
+    out, bar, stopped = [], Progress(total, label="detecting", enabled=progress), None
+    try:
+        with StopSignals():
+            for item in frames:
+                out.append((item[0], item[2], item[3] if len(item) > 3 else None))
+                bar.update(len(out), len(item[0]))
+    except Stop as e:
+        stopped = e.signum
+    except KeyboardInterrupt:
+        import signal
+
+        stopped = signal.SIGINT
+    finally:
+        bar.close()
+    return out, stopped
 
 
 def _streams(args, tracker, fps: float) -> list:
@@ -731,6 +782,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-calibration",
         action="store_true",
         help="do not estimate the floor (and focal length) from the people seen",
+    )
+    t.add_argument(
+        "--online-calibration",
+        action="store_true",
+        help="video file input: estimate the floor while tracking, as for a webcam, instead of detecting every "
+        "frame first and estimating it from all of them (the default for a recorded video without live outputs)",
     )
     _add_selection(t)
     t.add_argument(
