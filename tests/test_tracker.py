@@ -452,6 +452,19 @@ def test_people_seen_from_behind_are_sized_without_a_face():
     assert sizes[0] == pytest.approx(1.55, rel=0.04) and sizes[1] == pytest.approx(1.92, rel=0.04), sizes
 
 
+def test_a_person_first_seen_without_their_feet_is_sized_once_they_show():
+    """A 1.52 m person walking away from the camera from 2.2 m, their feet below the image at first: the spawn
+    cannot read a ground-plane size and starts from the population's 1.70 m. That prior is not a sample, and the
+    first readable estimate is taken whatever the fit's pose: at 1.70 m the fit of a shorter person bends to the
+    image and never counts as upright, so waiting for an upright fit kept 1.70 m for good."""
+    scene = make_scene([PersonSpec(1.52, (0.3, 2.2), (0.3, 6.0), motion="walk")], 90, layout="body25", noise_px=1.0,
+                       seed=2)  # fmt: skip
+    tr = Tracker(scene.camera, TrackerConfig(), layout="body25")
+    sizes = [st[0].size for st in (tr.update(d) for d in scene.frames) if st]
+    assert sizes[0] == pytest.approx(1.70, abs=0.01)  # the prior: no ground-plane size at the spawn
+    assert sizes[-1] == pytest.approx(1.52, rel=0.04), sizes[-1]
+
+
 def test_a_person_who_sits_down_at_once_is_sized_from_the_upright_frames():
     """Someone standing when first seen who sits down a few frames later: the ground-plane size is taken only from
     fits that stand upright, the first frames' too, so the sitting frames do not shrink them (they did when the
