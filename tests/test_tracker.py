@@ -454,8 +454,8 @@ def test_people_seen_from_behind_are_sized_without_a_face():
 
 def test_a_person_first_seen_without_their_feet_is_sized_once_they_show():
     """A 1.52 m person walking away from the camera from 2.2 m, their feet below the image at first: the spawn
-    cannot read a ground-plane size and starts from the population's 1.70 m. That prior is not a sample, and the
-    first readable estimate is taken whatever the fit's pose: at 1.70 m the fit of a shorter person bends to the
+    cannot read a ground-plane size and starts from the population's 1.70 m (its first sample). The second sample,
+    the first readable one, is taken whatever the fit's pose: at 1.70 m the fit of a shorter person bends to the
     image and never counts as upright, so waiting for an upright fit kept 1.70 m for good."""
     scene = make_scene([PersonSpec(1.52, (0.3, 2.2), (0.3, 6.0), motion="walk")], 90, layout="body25", noise_px=1.0,
                        seed=2)  # fmt: skip

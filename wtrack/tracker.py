@@ -1261,11 +1261,9 @@ class Tracker:
             ground = size_from_ground(self.camera, cpx, cw, self.roles, prior, (skel.size_min, skel.size_max))
             use = ~fixed & np.isfinite(ground)
             size = np.where(use, ground, size)
-            sampled = use
         else:
             size[:] = skel.size_default
             fixed[:] = True
-            sampled = np.zeros(len(idx), dtype=bool)
         if cfg.localize_root:
             root = root_from_torso(self.camera, cpx, cw, self.roles, size, cfg.depth_fraction)
             base = facing_bases(self.camera, root, cpx, cw, self.roles, size)
@@ -1309,9 +1307,11 @@ class Tracker:
                 size[i], fixed[i] = known[int(sl.id[s])], True
             sl.fixed_size[s] = fixed[i]
             sl.size_samples[s] = np.nan
-            # Only a ground-plane estimate is a sample: where it could not be read (a person entering through the
-            # image's edge, feet or head outside) the prior the track starts from is not one.
-            sl.size_count[s] = 1 if sampled[i] and not fixed[i] else 0
+            # Where the ground-plane size could not be read (a person entering through the image's edge, feet or
+            # head outside), the population's mean the track starts from counts as its first sample: one vote in
+            # the median (without it, the street video's distant people, sized from the ground plane alone, came
+            # out 2.46-2.69 m instead of 2.33-2.54 and fewer feet met the floor: 77% → 72%).
+            sl.size_count[s] = 0 if fixed[i] or not np.isfinite(size[i]) else 1
             if sl.size_count[s]:
                 sl.size_samples[s, 0] = size[i]
             self._set_size(s, float(size[i]))
@@ -1409,11 +1409,11 @@ class Tracker:
         # noise, heights 35 / 32 / 46 → 39 / 31 / 36 mm, root 132 / 111 / 156 → 119 / 110 / 143 mm. Withdrawing the
         # spawn's own sample when the first fit is not upright changed nothing.
         if cfg.size_upright:
-            # A track without a sample yet takes its first whatever the fit's pose, as the spawn does: a track
-            # started at the prior size cannot be fitted upright when the person is much shorter (the fit bends to
-            # the image), so waiting for an upright fit waited for good (wtrack eval's walk at low noise: a 1.52 m
-            # walker entering through the image's edge kept 1.70 m, heights 52 mm off, root 175 mm).
-            keep = self._upright(joints[m], sl.size[m]) | (sl.size_count[m] == 0)
+            # A track's second sample is taken whatever the fit's pose, as the spawn's first is: a track started at
+            # the prior size cannot be fitted upright when the person is much shorter (the fit bends to the image),
+            # so waiting for an upright fit waited for good (wtrack eval's walk at low noise: a 1.52 m walker
+            # entering through the image's edge kept 1.70 m, heights 52 mm off, root 175 mm).
+            keep = self._upright(joints[m], sl.size[m]) | (sl.size_count[m] < 2)
         else:
             keep = sl.age[m] - sl.size_from[m] < cfg.size_frames
         keep &= ~sl.fixed_size[m]
