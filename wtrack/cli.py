@@ -367,7 +367,7 @@ def cmd_track(args) -> int:
             # from all of them, as for keypoint input. Estimated online instead, the fits before the estimate
             # (the first seconds, sized as the population's mean, no floor) and under each earlier estimate are
             # exported in the final estimate's world frame, where their feet float and sink: on the street
-            # video 37% of the tracked lower ankles within 0.10 m of the floor, against 71% so.
+            # video 37% of the tracked lower ankles within 0.10 m of the floor, against 77% so.
             t_detect = time.perf_counter()
             items, stopped_detecting = _detect_all(frames, total, not args.quiet)
             t_detect = time.perf_counter() - t_detect
