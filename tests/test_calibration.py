@@ -322,7 +322,7 @@ def test_a_recorded_video_is_calibrated_from_all_its_frames(tmp_path, capsys):
     as keypoint input is: the online fits are then all made under the one floor they are exported in. Estimated
     while tracking (``--online-calibration``, what a webcam gets), the first seconds are fitted with no floor and
     later ones under earlier estimates, and in the final estimate's world frame their feet float and sink: on the
-    street video 77% of the tracked lower ankles are within 0.10 m of the floor against 37%."""
+    street video 77% of the tracked lower ankles are within 0.10 m of the floor against 51%."""
     share, _ = _street_feet(tmp_path)
     assert "floor estimated from the whole input" in capsys.readouterr().err
     online, _ = _street_feet(tmp_path, "--online-calibration")

@@ -153,6 +153,8 @@ def test_cli_rotating_camera_writes_per_frame_orientation(tmp_path, capsys, stag
     np.savez(kp, keypoints=np.zeros((3, 1, 17, 3)), layout="coco17")
     assert main(["track", "--keypoints", str(kp), "--camera-motion", "rotating", "--quiet"]) == 2
     assert "--camera-motion rotating follows the video's background" in capsys.readouterr().err
+    assert main(["track", "--keypoints", str(kp), "--online-calibration", "--quiet"]) == 2
+    assert "--online-calibration is for video" in capsys.readouterr().err
 
 
 def test_self_calibration_under_a_turning_camera_needs_the_rotation():

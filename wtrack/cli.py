@@ -73,6 +73,9 @@ def _check_options(args) -> None:
     if getattr(args, "camera_motion", "still") != "still" and getattr(args, "keypoints", None):
         raise UsageError("--camera-motion rotating follows the video's background: it needs video, image or webcam "
                          "input, not keypoints")  # fmt: skip
+    if getattr(args, "online_calibration", False) and getattr(args, "keypoints", None):
+        raise UsageError("--online-calibration is for video, image or webcam input: keypoint input is always "
+                         "calibrated from all its frames")  # fmt: skip
 
 
 def _selection(args) -> tuple[set[int] | None, tuple[int | None, int | None] | None]:
@@ -367,7 +370,7 @@ def cmd_track(args) -> int:
             # from all of them, as for keypoint input. Estimated online instead, the fits before the estimate
             # (the first seconds, sized as the population's mean, no floor) and under each earlier estimate are
             # exported in the final estimate's world frame, where their feet float and sink: on the street
-            # video 37% of the tracked lower ankles within 0.10 m of the floor, against 77% so.
+            # video 51% of the exported tracked lower ankles within 0.10 m of the floor, against 77% so.
             t_detect = time.perf_counter()
             items, stopped_detecting = _detect_all(frames, total, not args.quiet)
             t_detect = time.perf_counter() - t_detect
