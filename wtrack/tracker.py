@@ -1309,7 +1309,7 @@ class Tracker:
             sl.size_samples[s] = np.nan
             # Where the ground-plane size could not be read (a person entering through the image's edge, feet or
             # head outside), the population's mean the track starts from counts as its first sample: one vote in
-            # the median (without it, the street video's distant people, sized from the ground plane alone, came
+            # the median (without it, the street video's tall people, sized from the ground plane alone, came
             # out 2.46-2.69 m instead of 2.33-2.54 and fewer feet met the floor: 77% → 72%).
             sl.size_count[s] = 0 if fixed[i] or not np.isfinite(size[i]) else 1
             if sl.size_count[s]:
