@@ -1,6 +1,7 @@
 """End-to-end video tracking: decode → detect → track one after the other against the pipelined stages
 (:mod:`wtrack.io.stages`), same video, same model, same run, the USD export included; frames per second over the
-whole run and each stage's ms per frame.
+whole run and each stage's ms per frame. Then the whole ``wtrack track`` command as a user runs it (a recorded
+video: detected first, the camera followed, the floor from all frames) against ``--camera-motion still``.
 
 python -m benchmarks video [--video V] [--model M.onnx] [--frames N] [--device D] [--detector-device D]
 (defaults: the street video and YOLO11n-pose from ../shared, everything on the CPU)
@@ -8,6 +9,8 @@ python -m benchmarks video [--video V] [--model M.onnx] [--frames N] [--device D
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import tempfile
 import time
@@ -75,5 +78,31 @@ def bench_video(video: str | None = None, model: str | None = None, frames: int 
               f"ms per frame: decode {dec}, detection {s.detect_ms:.1f}, fitting {s.fit_ms:.1f}, outputs "
               f"{s.output_ms:.1f}")  # fmt: skip
     print(f"pipelined / sequential: {e2e['pipelined'] / e2e['sequential']:.2f}x")
-    return {k: {"fps": e2e[k], "loop_fps": v.fps, "decode_ms": v.decode_ms, "detect_ms": v.detect_ms,
-                "fit_ms": v.fit_ms} for k, v in rows.items()}  # fmt: skip
+    # What a user's `wtrack track VIDEO --usd OUT` does by default on a recorded video: every frame detected first
+    # (the handheld camera followed from the background), the floor estimated from all of them, then tracked;
+    # against the camera taken as still, interleaved, best of ``repeat``.
+    from wtrack.cli import main
+
+    cli_fps: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            for motion in ("auto", "still"):
+                target = Path(tmp) / export
+                args = ["track", str(video), "--model", str(model), "--usd" if target.suffix == ".usdc" else "--out",
+                        str(target), "--quiet", "--camera-motion", motion, "--device", device]  # fmt: skip
+                if frames:
+                    args += ["--max-frames", str(frames)]
+                n = frames or FrameSource(str(video)).count or 0
+                t = time.perf_counter()
+                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                    rc = main(args)
+                if rc == 0 and n:
+                    cli_fps[motion] = max(cli_fps.get(motion, 0.0), n / (time.perf_counter() - t))
+    for motion, fps in cli_fps.items():
+        print(f"wtrack track, --camera-motion {motion:>5}: {fps:5.1f} frames/s end to end (the whole command)")
+    if len(cli_fps) == 2:
+        print(f"auto / still: {cli_fps['auto'] / cli_fps['still']:.2f}x")
+    out = {k: {"fps": e2e[k], "loop_fps": v.fps, "decode_ms": v.decode_ms, "detect_ms": v.detect_ms,
+               "fit_ms": v.fit_ms} for k, v in rows.items()}  # fmt: skip
+    out.update({f"cli_{k}": {"fps": v} for k, v in cli_fps.items()})
+    return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -155,6 +156,37 @@ def test_cli_rotating_camera_writes_per_frame_orientation(tmp_path, capsys, stag
     assert "--camera-motion rotating follows the video's background" in capsys.readouterr().err
     assert main(["track", "--keypoints", str(kp), "--online-calibration", "--quiet"]) == 2
     assert "--online-calibration is for video" in capsys.readouterr().err
+
+
+def test_auto_camera_motion_follows_a_turning_recorded_video_and_drops_a_still_ones(tmp_path, capsys):
+    """``--camera-motion auto`` (the default) on a recorded video whose floor is estimated: the camera's rotation
+    is measured while detecting and kept where it turns (the JSON's frames carry it), dropped where it stays
+    within ``AUTO_TURN_DEG`` (a still camera's output is as before: no per-frame orientation)."""
+    cam = Camera.from_fov(W, H, 60.0)
+    base = _texture(3)
+    model = yolo_pose_model(tmp_path / "m.onnx", [(32.0, 32.0, 40.0, 0.9)])
+    docs = {}
+    for name, turns in (("pan", _turns(12)), ("still", [np.eye(3)] * 12)):
+        video = tmp_path / f"{name}.avi"
+        writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 25.0, (W, H))
+        for R in turns:
+            writer.write(_seen(cam, base, R))
+        writer.release()
+        out = tmp_path / f"{name}.json"
+        assert main(["track", str(video), "--model", str(model), "--fov", "60", "--out", str(out), "--quiet"]) == 0
+        docs[name] = (json.loads(out.read_text()), capsys.readouterr().err)
+    pan, err = docs["pan"]
+    got = [Rotation.from_quat(f["camera_rotation"]).as_matrix() for f in pan["frames"]]
+    assert max(_angle(g, R) for g, R in zip(got, _turns(12), strict=True)) < 0.3
+    turned = re.search(r"the camera turns by up to ([0-9.]+)°", err)
+    assert turned and 5.0 < float(turned.group(1)) < 8.0, err
+    still, err = docs["still"]
+    assert len(still["frames"]) == 12 and not any("camera_rotation" in f for f in still["frames"])
+    assert "the camera turns" not in err
+    # The model finds the person at the same pixels in every frame of both videos: the reprojected keypoints are
+    # each frame's own pixels in both (the first frame's camera's, they would be ~50 px apart by the last frame).
+    last = [np.asarray(d["frames"][-1]["persons"][0]["keypoints_2d"]) for d in (pan, still)]
+    assert np.abs(last[0] - last[1]).max() < 10.0, np.abs(last[0] - last[1]).max()
 
 
 def test_self_calibration_under_a_turning_camera_needs_the_rotation():

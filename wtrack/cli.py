@@ -10,9 +10,14 @@ import contextlib
 import statistics
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import UsageError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -70,7 +75,7 @@ def _check_options(args) -> None:
         bad("--max-frames", args.max_frames, "must be >= 1")
     if args.height is not None:
         _parse_heights(args.height)  # a one-line error before any work
-    if getattr(args, "camera_motion", "still") != "still" and getattr(args, "keypoints", None):
+    if getattr(args, "camera_motion", "auto") == "rotating" and getattr(args, "keypoints", None):
         raise UsageError("--camera-motion rotating follows the video's background: it needs video, image or webcam "
                          "input, not keypoints")  # fmt: skip
     if getattr(args, "online_calibration", False) and getattr(args, "keypoints", None):
@@ -359,22 +364,34 @@ def cmd_track(args) -> int:
     camera = _camera(args, size)
     stopped_detecting, detected, t_detect = None, None, 0.0
     if images:
+        recorded = _detect_first(args, camera, streaming)
         motion = None
-        if args.camera_motion == "rotating":
+        # auto: a recorded video, detected first, is followed while detecting and the rotation kept where the camera
+        # turned (the street video: feet within 0.10 m of the floor 77% → 88%, the fits upright); a live source or a
+        # given floor keep the still camera (the online floor gains nothing from it).
+        if args.camera_motion == "rotating" or (args.camera_motion == "auto" and recorded):
             from .io.motion import CameraRotation
 
             motion = CameraRotation(camera)  # the intrinsics as given: the floor found later does not change them
         frames = (pipelined if use_pipeline else sequential)(source, detector, args.max_frames, motion=motion)
-        if _detect_first(args, camera, outputs, streaming, motion):
+        if recorded:
             # A recorded video whose floor is to be found: every frame is detected first and the floor estimated
             # from all of them, as for keypoint input. Estimated online instead, the fits before the estimate
             # (the first seconds, sized as the population's mean, no floor) and under each earlier estimate are
             # exported in the final estimate's world frame, where their feet float and sink: on the street
-            # video 51% of the exported tracked lower ankles within 0.10 m of the floor, against 77% so.
+            # video 51% of the exported tracked lower ankles within 0.10 m of the floor, against 77% so (88% with
+            # the camera followed, above).
             t_detect = time.perf_counter()
             items, stopped_detecting = _detect_all(frames, total, not args.quiet)
             t_detect = time.perf_counter() - t_detect
-            frames = ((det, None, d_ms, dec) for det, d_ms, dec in items)
+            if motion is not None:
+                _report_turn(items, keep=args.camera_motion == "rotating")
+            if outputs.preview is not None:  # the preview draws on the frames: they are decoded again (1-3 ms each)
+                source.close()
+                source = FrameSource(args.input)
+                frames = _replayed(items, source)
+            else:
+                frames = ((det, None, d_ms, dec) for det, d_ms, dec in items)
             from .io.keypoints import KeypointSequence
 
             detected = KeypointSequence([det for det, _, _ in items], layout, str(args.input), fps)
@@ -420,13 +437,52 @@ def cmd_track(args) -> int:
     return 0
 
 
-def _detect_first(args, camera, outputs, streaming: bool, motion) -> bool:
+def _detect_first(args, camera, streaming: bool) -> bool:
     """Whether a video's frames are all detected before tracking, so that the floor is estimated from all of them:
     a recorded video (not a webcam) whose camera has no extrinsics and is to be self-calibrated, with nothing live
-    (no --serve, --vmc, --preview) and a still camera; ``--online-calibration`` keeps the online estimate."""
+    (no --serve, --vmc); ``--online-calibration`` keeps the online estimate. A turning camera's frames are turned
+    into the first frame's camera for the estimate (:meth:`wtrack.Camera.unrotate`); a preview decodes the frames
+    again while tracking."""
     webcam = args.input is not None and str(args.input).isdigit()
-    return not (webcam or streaming or motion is not None or outputs.preview is not None or camera.has_extrinsics
-                or args.no_calibration or args.online_calibration)  # fmt: skip
+    return not (webcam or streaming or camera.has_extrinsics or args.no_calibration or args.online_calibration)
+
+
+def _replayed(items: list[tuple], source) -> Iterator[tuple]:
+    """The detection pass's (detections, detection ms, decode ms) with each frame's image decoded again from
+    ``source`` (a fresh :class:`wtrack.io.frames.FrameSource` of the same input): items for the tracking loop that
+    can draw a preview."""
+    frames = iter(source)
+    for det, d_ms, dec in items:
+        image = None
+        for i, img in frames:
+            if i >= det.index:
+                image = img if i == det.index else None
+                break
+        yield det, image, d_ms, dec
+
+
+AUTO_TURN_DEG = 1.0
+"""``--camera-motion auto``: a recorded video whose camera turns by less than this from its first frame [deg] is
+taken as still (its measured rotation, the features' noise, dropped)."""
+
+
+def _report_turn(items: list[tuple], keep: bool) -> None:
+    """After the detection pass of a followed camera: how far it turned; under ``auto`` (not ``keep``) a camera that
+    turned less than ``AUTO_TURN_DEG`` is taken as still, its frames' rotations dropped."""
+    turn = max((_angle_deg(det.rotation) for det, _, _ in items if det.rotation is not None), default=0.0)
+    if keep or turn >= AUTO_TURN_DEG:
+        print(f"wtrack: the camera turns by up to {turn:.1f}° over the input: followed from the background "
+              f"(--camera-motion still to ignore it)", file=sys.stderr)  # fmt: skip
+        return
+    for det, _, _ in items:
+        det.rotation = None
+
+
+def _angle_deg(rotation: np.ndarray) -> float:
+    """The angle [deg] of a rotation matrix [3, 3]."""
+    import numpy as np
+
+    return float(np.degrees(np.arccos(np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def _detect_all(frames, total: int | None, progress: bool) -> tuple[list[tuple], int | None]:
@@ -771,10 +827,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=None,
                    help="video input: decode and detect ahead in threads while fitting (default: when the detector "
                    "runs on the GPU; on a small CPU the detector already uses every core)")  # fmt: skip
-    t.add_argument("--camera-motion", choices=["still", "rotating"], default="still",
+    t.add_argument("--camera-motion", choices=["auto", "still", "rotating"], default="auto",
                    help="video input: rotating follows a camera that pans or tilts (handheld, a pan-tilt head) from "
                    "the background and keeps the world, the floor and the people still in it (6-10 ms a frame on a "
-                   "small CPU); still: the camera does not turn (default)")  # fmt: skip
+                   "small CPU); still: the camera does not turn; auto (default): a recorded video whose floor is "
+                   f"estimated is followed and taken as still where it turns less than {AUTO_TURN_DEG:g}°, live "
+                   "input is still")  # fmt: skip
     t.add_argument(
         "--offline",
         action="store_true",

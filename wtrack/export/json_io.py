@@ -18,6 +18,16 @@ def _r(a: np.ndarray, nd: int = 5) -> list:
     return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
 
 
+def _turned(cam, px: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Pinhole pixels [K, 2] of ``cam`` → those of the same rays in ``cam`` turned by ``rotation`` (x_turned =
+    rotation @ x): where a turning camera's frame saw them. Rays turned behind it stay where they were."""
+    rays = cam.rays(px) @ np.asarray(rotation, dtype=np.float64).T
+    ahead = rays[:, 2] > 1e-6
+    z = np.where(ahead, rays[:, 2], 1.0)
+    out = np.stack([cam.fx * rays[:, 0] / z + cam.cx, cam.fy * rays[:, 1] / z + cam.cy], axis=-1)
+    return np.where(ahead[:, None], out, px)
+
+
 def _frame(index: int, persons: list, rotations: dict) -> dict:
     out = {"index": index}
     if index in rotations:
@@ -32,7 +42,9 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
     Per frame: ``index`` (the input's frame number) and ``persons`` with ``id``, ``status``, ``height`` [m],
     ``confidence``, ``joints_cam`` [m, camera frame], ``joints_world`` [m, Z up] when the camera has extrinsics,
     and ``keypoints_2d`` [px, the fit's pinhole pixels]. A turning camera's frames carry ``camera_rotation``: the
-    frame's camera orientation relative to ``camera`` as a unit quaternion (x, y, z, w), x_frame = R · x_camera.
+    frame's camera orientation relative to ``camera`` as a unit quaternion (x, y, z, w), x_frame = R · x_camera;
+    their ``keypoints_2d`` are that frame's own pixels (turned from ``camera``'s, as the input's are), the joints
+    ``camera``'s.
     ``extra`` adds top-level fields (e.g. run statistics).
 
     Written ``chunk`` frames at a time, straight to the file: memory does not grow with the recording's length
@@ -79,7 +91,8 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
                               "joints_cam": _r(joints[k])}  # fmt: skip
                     if world is not None:
                         person["joints_world"] = _r(world[k])
-                    person["keypoints_2d"] = _r(kps[k], 2)
+                    frame_rot = rotations.get(int(tf[a + k]))
+                    person["keypoints_2d"] = _r(kps[k] if frame_rot is None else _turned(cam, kps[k], frame_rot), 2)
                     by_frame[int(tf[a + k])].append(person)
             f.write(",".join(json.dumps(_frame(i, by_frame[i], rotations), separators=(",", ":"))
                              for i in by_frame) + ("," if c + chunk < len(every) else ""))  # fmt: skip
