@@ -150,6 +150,34 @@ def test_a_walker_entering_side_on_through_heavy_noise_is_not_fitted_backwards()
     assert res["tracks"] == 1 and res["mpjpe_mm"] < 100, res["mpjpe_mm"]
 
 
+def test_correlated_noise_persists_over_frames_at_the_realistic_level():
+    """``--noise correlated``: the realistic level's σ, with CORRELATED_SHARE of the error's variance persisting
+    (lag-1 correlation near that share × ρ), where the other levels' errors are independent from frame to frame
+    and drawn exactly as before (the same seed gives the same detections with the persisting share at zero)."""
+    from dataclasses import replace
+
+    from wtrack.eval.runner import SCENES
+    from wtrack.eval.scenes import CORRELATED_SHARE, NoiseModel, render
+
+    shared = shared_path("data/mocap").parent.parent
+    placements, camera = SCENES["return"].build(shared, 240)
+    still = placements[1:]  # the person standing: one detection a frame
+    clean = render("x", still, 240, camera, NoiseModel.named("none"), seed=1)
+    lag1, rms = {}, {}
+    for name in ("realistic", "correlated"):
+        noise = replace(NoiseModel.named(name), dropout=0.0, swap=0.0, false_positive=0.0, occlusion=0.0)
+        scene = render("x", still, 240, camera, noise, seed=1)
+        e = np.array([a.keypoints[0] - b.keypoints[0] for a, b in zip(scene.frames, clean.frames, strict=True)])
+        lag1[name] = np.mean([np.corrcoef(e[:-1, k, c], e[1:, k, c])[0, 1] for k in range(e.shape[1])
+                              for c in range(2)])  # fmt: skip
+        rms[name] = np.sqrt((e**2).mean())
+    assert abs(lag1["realistic"]) < 0.1 and 0.7 * CORRELATED_SHARE < lag1["correlated"] < CORRELATED_SHARE, lag1
+    assert 0.8 < rms["correlated"] / rms["realistic"] < 1.25, rms
+    independent = replace(NoiseModel.named("correlated"), persistent=0.0)
+    a, b = (render("x", still, 60, camera, n, seed=1) for n in (independent, NoiseModel.named("realistic")))
+    assert all(np.array_equal(x.keypoints, y.keypoints) for x, y in zip(a.frames, b.frames, strict=True))
+
+
 def test_a_looped_clip_plays_back_and_forth_without_a_jump():
     """A short clip repeated in a scene plays forward then backward: consecutive scene frames never show clip frames
     more than one apart (a wrap-around would teleport the person: a false identity switch)."""

@@ -942,7 +942,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default="eval_out", help="where eval.md and eval.json go")
     e.add_argument("--quick", action="store_true", help="2 scenes, 60 frames, realistic noise, 2 configurations")
     e.add_argument("--scenes", help="comma-separated: " + ",".join(_eval_scenes()))
-    e.add_argument("--noise", help="comma-separated: none,low,realistic,heavy (default low,realistic)")
+    e.add_argument(
+        "--noise",
+        help="comma-separated: none,low,realistic,heavy,correlated (default low,realistic; "
+        "correlated: realistic noise of which 60%% of the variance persists for about 0.5 s)",
+    )
     e.add_argument("--configs", help="semicolon-separated configuration names: " + "; ".join(_eval_configs()))
     e.add_argument("--frames", type=int, help="frames per scene")
     e.add_argument("--seeds", type=int, default=1,

@@ -9,7 +9,7 @@ false positives, off-image keypoints removed, a shuffled order.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -25,6 +25,14 @@ swaps and false candidates grow in proportion; ``heavy`` also scales every confi
 detector whose keypoint scores average 0.4-0.45, as a small model on hard footage gives)."""
 
 HEAVY_CONFIDENCE = 0.65
+
+CORRELATED_SHARE = 0.6
+"""``correlated`` noise: the share of the keypoint error's variance that persists over frames (the rest is drawn
+afresh each frame). A detector's errors on one person are not independent from frame to frame: the same pose, blur
+and clothing give the same offsets for a while, which averaging over frames does not remove."""
+CORRELATED_SECONDS = 0.5
+"""``correlated`` noise: the persisting part's correlation time [s] (an AR(1) process per person and keypoint,
+ρ = exp(−1 / (seconds · fps)) per frame)."""
 
 HIDDEN_FRACTION = 0.8
 """A person with at least this fraction of their in-image keypoints inside nearer people's boxes is not detected at
@@ -93,13 +101,19 @@ class NoiseModel:
     false_positive: float = 0.05
     occlusion: float = 0.5
     confidence_scale: float = 1.0
+    persistent: float = 0.0
+    """Share of the keypoint error's variance that persists over frames (0: every frame's error independent)."""
+    persist_seconds: float = CORRELATED_SECONDS
+    """Correlation time [s] of the persisting share."""
 
     @classmethod
     def named(cls, name: str) -> NoiseModel:
         if name == "none":
             return cls(0.0, 0.0, 0.0, 0.0, 0.0)
+        if name == "correlated":  # realistic's σ, dropouts and swaps, most of the error persisting over frames
+            return replace(cls.named("realistic"), persistent=CORRELATED_SHARE)
         if name not in NOISE_LEVELS:
-            raise ValueError(f"unknown noise level '{name}' (known: none, {', '.join(NOISE_LEVELS)})")
+            raise ValueError(f"unknown noise level '{name}' (known: none, {', '.join(NOISE_LEVELS)}, correlated)")
         scale = NOISE_LEVELS[name] / NOISE_LEVELS["realistic"]
         conf = HEAVY_CONFIDENCE if name == "heavy" else 1.0
         return cls(NOISE_LEVELS[name], 0.03 * scale, 0.01 * scale, 0.05 * scale, 0.5, conf)
@@ -162,7 +176,17 @@ def render(
     scene = MocapScene(
         name, camera, layout, placements[0].clip.fps, {person[i]: p.clip.stature for i, p in enumerate(placements)}
     )
+    # The persisting part of each person's keypoint error (``noise.persistent``): an AR(1) state per person of unit
+    # variance [K, 2], drawn from its own generator so that the other noise levels' draws stay as they were.
+    rho = float(np.exp(-1.0 / max(noise.persist_seconds * scene.fps, 1e-9))) if noise.persistent > 0 else 0.0
+    persist_rng = np.random.default_rng([seed, 1]) if noise.persistent > 0 else None
+    persisting: dict[int, np.ndarray] = {}
     for f in range(frames):
+        if persist_rng is not None:
+            for pid in set(person):
+                prev = persisting.get(pid)
+                fresh = persist_rng.normal(0.0, 1.0, (K, 2))
+                persisting[pid] = fresh if prev is None else rho * prev + np.sqrt(1.0 - rho * rho) * fresh
         people = []
         for pid, pl in zip(person, placements, strict=True):
             k = pl.clip_frame(f)
@@ -205,7 +229,10 @@ def render(
                 full.add(pid)
             h_px = max(float(vis[:, 1].max() - vis[:, 1].min()), 1.0)
             sigma = noise.level * h_px * mult
-            err = rng.normal(0.0, 1.0, (K, 2)) * sigma[:, None]
+            err = rng.normal(0.0, 1.0, (K, 2))
+            if persist_rng is not None:
+                err = np.sqrt(1.0 - noise.persistent) * err + np.sqrt(noise.persistent) * persisting[pid]
+            err = err * sigma[:, None]
             conf = np.clip(0.95 - 8.0 * np.linalg.norm(err, axis=1) / h_px + rng.normal(0, 0.05, K), 0.05, 1.0)
             conf = conf * noise.confidence_scale
             obs = px + err
