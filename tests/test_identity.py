@@ -243,6 +243,23 @@ def test_identity_scenes_keep_every_id(eval_scenes, name, noise):
     assert r["coverage"] >= 0.95 or name == "hide", r
 
 
+def test_the_salsa_couple_under_correlated_noise_keeps_its_ids():
+    """wtrack eval's salsa couple under ``--noise correlated`` (the draw of realisation 1): at frame 126 the dancer
+    behind is detected far from their prediction and the two tracks took each other's candidates for a frame (four
+    switches); a track may now stay unmatched for a frame instead (``associate``'s miss cost)."""
+    from pathlib import Path
+
+    from wtrack.eval.runner import SCENES, evaluate, seed_of
+    from wtrack.eval.scenes import NoiseModel, render
+
+    spec = SCENES["salsa"]
+    placements, camera = spec.build(Path(shared_path("data/mocap").parent.parent), spec.frames)
+    scene = render("salsa", placements, spec.frames, camera, NoiseModel.named("correlated"),
+                   seed=seed_of("salsa", "correlated", 1))  # fmt: skip
+    r = evaluate(scene, TrackerConfig())
+    assert r["id_switches"] == 0 and r["tracks"] == r["persons"] == 2, r
+
+
 STREET_LABELS = {
     # Torso centres [px] of five people on frames of ../shared/data/video/openpose_example/video.avi, labelled by
     # hand (wtrack's own labels): A, the woman in the denim jacket and pink skirt; B, the woman in the teal top whom

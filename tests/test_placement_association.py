@@ -100,6 +100,21 @@ def test_associate_is_hungarian_with_a_gate():
     assert INFEASIBLE > 1e3
 
 
+def test_a_track_may_stay_unmatched_rather_than_take_a_neighbours_candidate():
+    """The salsa couple under correlated noise (frame 126 of one draw): the occluded dancer's candidate is far off
+    (0.52, beyond the gate) and the two tracks took each other's candidates (0.32 + 0.38, both within the gate)
+    rather than one staying unmatched. With a miss cost the nearer dancer keeps theirs and the other waits."""
+    cost = np.array([[0.519, 0.318], [0.378, 0.021]]) + 0.125  # Eq. 4 plus the neutral appearance term
+    cost[0, 0] = np.inf  # beyond the Eq. 4 gate
+    swapped, _, _ = associate(cost, gate=1.0)
+    assert sorted(swapped) == [(0, 1), (1, 0)]
+    kept, unmatched_det, unmatched_tracks = associate(cost, gate=1.0, miss=0.625)
+    assert kept == [(1, 1)] and unmatched_det == [0] and unmatched_tracks == [0]
+    # A lone pair within the gate is still made; one dearer than the miss is not.
+    assert associate(np.array([[0.6]]), gate=1.0, miss=0.625)[0] == [(0, 0)]
+    assert associate(np.array([[0.7]]), gate=1.0, miss=0.625)[0] == []
+
+
 def test_a_dense_crowd_gets_the_same_costs_computed_all_at_once():
     """Where many pairs pass the limit (a crowd packed into the image) every pair is computed at once, in blocks;
     the costs are those of the pair-by-pair computation, and the tracks' overlap costs (merging) alike."""

@@ -96,8 +96,14 @@ def overlap_cost(kp: np.ndarray, w: np.ndarray, size_px: np.ndarray, i: np.ndarr
     return (both * d).sum(-1) / np.maximum(both.sum(-1), 1e-9) / size_px[i]
 
 
-def associate(cost: np.ndarray, gate: float) -> tuple[list[tuple[int, int]], list[int], list[int]]:
+def associate(cost: np.ndarray, gate: float, miss: float | None = None) -> tuple[list[tuple[int, int]], list[int],
+                                                                               list[int]]:  # fmt: skip
     """Minimum-cost one-to-one matching with pairs above ``gate`` refused.
+
+    ``miss``: what leaving a track unmatched costs. Without it every track that can be matched is (the matching
+    with the most pairs wins, then the cheapest): two tracks whose own candidates are far off one frame take each
+    other's, within the gate, rather than one going unmatched. With it each track may stay unmatched at that cost
+    instead: a pair is made only where it is worth more than the miss (each track is given its own dummy column).
 
     Returns:
         (matches as (track, detection) pairs, unmatched detections, unmatched tracks).
@@ -106,8 +112,12 @@ def associate(cost: np.ndarray, gate: float) -> tuple[list[tuple[int, int]], lis
     if T == 0 or M == 0:
         return [], list(range(M)), list(range(T))
     c = np.where(np.isfinite(cost) & (cost <= gate), cost, INFEASIBLE)
+    if miss is not None:
+        dummy = np.full((T, T), INFEASIBLE)
+        np.fill_diagonal(dummy, float(miss))
+        c = np.concatenate([c, dummy], axis=1)
     rows, cols = linear_sum_assignment(c)
-    matches = [(int(r), int(k)) for r, k in zip(rows, cols, strict=True) if c[r, k] < INFEASIBLE]
+    matches = [(int(r), int(k)) for r, k in zip(rows, cols, strict=True) if k < M and c[r, k] < INFEASIBLE]
     mt = {r for r, _ in matches}
     md = {k for _, k in matches}
     return matches, [m for m in range(M) if m not in md], [t for t in range(T) if t not in mt]

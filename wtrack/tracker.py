@@ -189,6 +189,9 @@ HELD_FRAMES = 1.0e4
 """Frames of evidence that stand for "held" (``TrackerConfig.segment_pose_gate``): a track whose last fit had an
 atypical pose keeps its segment lengths as if they rested on this many frames."""
 
+NEUTRAL_APPEARANCE = 0.25
+"""The appearance distance a pair is charged where either side has no descriptor yet: the typical distance of one
+person to themselves, so that neither side is favoured."""
 UPRIGHT_FRACTION = 0.95
 """A fit whose top joint stands this fraction of its rest height above its lowest joint counts as upright."""
 
@@ -898,7 +901,12 @@ class Tracker:
             cost = self._stature_veto(cost, tracks, sub)
         # The gate bounds Eq. 4's cost alone: the appearance term ranks, it does not widen the gate.
         cost = np.where(gate_cost <= cfg.gate, cost, np.inf)
-        pairs, unmatched, _ = associate(cost, cfg.gate + cfg.w_appearance)
+        # A track may stay unmatched at the cost of a pair at the gate with neutral appearance: two tracks whose own
+        # candidates are off for a frame then do not take each other's (forced, the Hungarian method matched every
+        # track it could: wtrack eval's salsa couple under correlated noise and crowd8 at heavy noise swapped ids
+        # for a frame, 6 switches in 180 runs against 0 now, MPJPE within 0.2 mm).
+        miss = cfg.gate + NEUTRAL_APPEARANCE * cfg.w_appearance
+        pairs, unmatched, _ = associate(cost, cfg.gate + cfg.w_appearance, miss)
         pairs = np.array(pairs, dtype=np.int64).reshape(-1, 2)
         ok = sub.score[pairs[:, 1]] >= cfg.min_track_score * self._score_scale
         matches = np.stack([tracks[pairs[ok, 0]], cols[pairs[ok, 1]]], axis=1)
@@ -934,11 +942,11 @@ class Tracker:
         return self._with_appearance(cost, d, known, (sl.app_n[slots] >= 5)[:, None])
 
     def _with_appearance(self, cost: np.ndarray, d: np.ndarray, known: np.ndarray, mature: np.ndarray) -> np.ndarray:
-        """``cost`` plus w_appearance × the descriptor distance ``d`` where ``known`` (elsewhere the typical distance
-        of one person to themselves, 0.25, so that neither side is favoured); infinite where ``known``, ``mature``
-        (the descriptor has averaged enough frames to be trusted) and ``d`` is above the veto."""
+        """``cost`` plus w_appearance × the descriptor distance ``d`` where ``known`` (elsewhere
+        ``NEUTRAL_APPEARANCE``); infinite where ``known``, ``mature`` (the descriptor has averaged enough frames to be
+        trusted) and ``d`` is above the veto."""
         cfg = self.config
-        out = cost + cfg.w_appearance * np.where(known, d, 0.25)
+        out = cost + cfg.w_appearance * np.where(known, d, NEUTRAL_APPEARANCE)
         return np.where(known & mature & (d > cfg.appearance_veto), np.inf, out)
 
     def _expected(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
