@@ -1,9 +1,10 @@
-"""Decode → detect → track as overlapping stages: a thread decodes frames, another runs the pose detector, and the
-caller's thread tracks, with small queues between them. OpenCV's decoder and onnxruntime release the interpreter
-lock, so decoding and detection of the next frames run while the current one is fitted.
+"""Decode → detect → track as overlapping stages: a thread decodes frames, another runs the pose detector (a third
+follows a turning camera where asked), and the caller's thread tracks, with small queues between them. OpenCV's
+decoder and onnxruntime release the interpreter lock, so decoding and detection of the next frames run while the
+current one is fitted.
 
 Frames come out in order; an error in a stage is raised in the caller's thread; closing the iterator (or Ctrl-C in
-the caller) stops both threads.
+the caller) stops every thread.
 """
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
 def pipelined(source, detector, max_frames: int | None = None, depth: int = DEPTH, motion=None) -> Iterator[tuple]:
     """Yield (detections, image, detection ms, decode ms) per frame of ``source`` (a :class:`FrameSource`), decoding
     and detecting ahead of the caller in two threads. ``motion`` (a :class:`wtrack.io.motion.CameraRotation`), when
-    given, sets each frame's camera rotation in the detection thread (its time counts as detection)."""
+    given, sets each frame's camera rotation in a third thread, beside the detection of the next frames (its time
+    counts as detection): on the GPU machine the corner tracking took 7 ms a frame of the detection thread's 19."""
     stop = threading.Event()
     decoded: queue.Queue = queue.Queue(maxsize=depth)
     detected: queue.Queue = queue.Queue(maxsize=depth)
+    turned: queue.Queue = queue.Queue(maxsize=depth) if motion is not None else detected
 
     def decode() -> None:
         try:
@@ -61,30 +64,43 @@ def pipelined(source, detector, max_frames: int | None = None, depth: int = DEPT
             return
         _put(decoded, _END, stop)
 
-    def detect() -> None:
+    def stage(inq: queue.Queue, outq: queue.Queue, work) -> None:
+        """Take items from ``inq``, pass ``work(item)`` to ``outq``; the end marker and failures pass through."""
         while not stop.is_set():
             try:
-                item = decoded.get(timeout=0.1)
+                item = inq.get(timeout=0.1)
             except queue.Empty:
                 continue
             if item is _END or isinstance(item, _Failed):
-                _put(detected, item, stop)
+                _put(outq, item, stop)
                 return
-            i, img, dec_ms = item
             try:
-                t = time.perf_counter()
-                det = detector(img, index=i)
-                if motion is not None:
-                    det = motion(img, det)
-                det_ms = (time.perf_counter() - t) * 1e3
+                out = work(item)
             except BaseException as e:  # noqa: BLE001
-                _put(detected, _Failed(e), stop)
+                _put(outq, _Failed(e), stop)
                 return
-            if not _put(detected, (det, img, det_ms, dec_ms), stop):
+            if not _put(outq, out, stop):
                 return
 
-    threads = [threading.Thread(target=decode, name="wtrack-decode", daemon=True),
-               threading.Thread(target=detect, name="wtrack-detect", daemon=True)]  # fmt: skip
+    def detect(item: tuple) -> tuple:
+        i, img, dec_ms = item
+        t = time.perf_counter()
+        det = detector(img, index=i)
+        return det, img, (time.perf_counter() - t) * 1e3, dec_ms
+
+    def turn(item: tuple) -> tuple:
+        det, img, det_ms, dec_ms = item
+        t = time.perf_counter()
+        det = motion(img, det)  # in frame order: this one thread follows the camera
+        return det, img, det_ms + (time.perf_counter() - t) * 1e3, dec_ms
+
+    threads = [
+        threading.Thread(target=decode, name="wtrack-decode", daemon=True),
+        threading.Thread(target=stage, args=(decoded, turned, detect), name="wtrack-detect", daemon=True),
+    ]
+    if motion is not None:
+        threads.append(threading.Thread(target=stage, args=(turned, detected, turn), name="wtrack-motion",
+                                        daemon=True))  # fmt: skip
     for th in threads:
         th.start()
     try:
