@@ -84,6 +84,9 @@ def bench_video(video: str | None = None, model: str | None = None, frames: int 
     from wtrack.cli import main
 
     cli_fps: dict[str, float] = {}
+    src = FrameSource(str(video))
+    n = frames or src.count or 0
+    src.close()
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeat):
             for motion in ("auto", "still"):
@@ -92,7 +95,6 @@ def bench_video(video: str | None = None, model: str | None = None, frames: int 
                         str(target), "--quiet", "--camera-motion", motion, "--device", device]  # fmt: skip
                 if frames:
                     args += ["--max-frames", str(frames)]
-                n = frames or FrameSource(str(video)).count or 0
                 t = time.perf_counter()
                 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                     rc = main(args)

@@ -18,14 +18,15 @@ def _r(a: np.ndarray, nd: int = 5) -> list:
     return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
 
 
-def _turned(cam, px: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """Pinhole pixels [K, 2] of ``cam`` → those of the same rays in ``cam`` turned by ``rotation`` (x_turned =
-    rotation @ x): where a turning camera's frame saw them. Rays turned behind it stay where they were."""
-    rays = cam.rays(px) @ np.asarray(rotation, dtype=np.float64).T
-    ahead = rays[:, 2] > 1e-6
-    z = np.where(ahead, rays[:, 2], 1.0)
-    out = np.stack([cam.fx * rays[:, 0] / z + cam.cx, cam.fy * rays[:, 1] / z + cam.cy], axis=-1)
-    return np.where(ahead[:, None], out, px)
+def _frame_pixels(cam, kps: np.ndarray, rotations: list[np.ndarray | None]) -> np.ndarray:
+    """A track's reprojected keypoints [n, K, 2] (pinhole pixels of ``cam``) in each frame's own camera: turned by
+    that frame's rotation (x_frame = R · x_camera) where it has one (``Camera.unrotate`` with Rᵀ, all frames at
+    once); rays turned behind the camera, and frames without a rotation, keep ``cam``'s pixels."""
+    if all(r is None for r in rotations):
+        return kps
+    inv = np.stack([np.eye(3) if r is None else np.asarray(r, dtype=np.float64).T for r in rotations])
+    turned, ahead = cam.unrotate(kps, inv)
+    return np.where(ahead[..., None], turned, kps)
 
 
 def _frame(index: int, persons: list, rotations: dict) -> dict:
@@ -83,7 +84,8 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
                 if a == b:
                     continue
                 joints, _ = recording.skeleton_pose(t, slice(a, b))
-                kps = np.asarray(t.keypoints_2d[a:b])
+                kps = _frame_pixels(cam, np.asarray(t.keypoints_2d[a:b], dtype=np.float64),
+                                    [rotations.get(int(i)) for i in tf[a:b]])  # fmt: skip
                 world = cam.cam_to_world(joints) if cam.has_extrinsics else None
                 for k in range(b - a):
                     person = {"id": t.id, "status": t.status[a + k], "height": heights[t.id],
@@ -91,8 +93,7 @@ def to_json(recording: Recording, path: str | Path, *, extra: dict | None = None
                               "joints_cam": _r(joints[k])}  # fmt: skip
                     if world is not None:
                         person["joints_world"] = _r(world[k])
-                    frame_rot = rotations.get(int(tf[a + k]))
-                    person["keypoints_2d"] = _r(kps[k] if frame_rot is None else _turned(cam, kps[k], frame_rot), 2)
+                    person["keypoints_2d"] = _r(kps[k], 2)
                     by_frame[int(tf[a + k])].append(person)
             f.write(",".join(json.dumps(_frame(i, by_frame[i], rotations), separators=(",", ":"))
                              for i in by_frame) + ("," if c + chunk < len(every) else ""))  # fmt: skip
