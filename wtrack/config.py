@@ -81,6 +81,13 @@ class TrackerConfig:
     track's first frames count fully and later ones less — where the fixed smoothness kept a track's first fit for
     good (a 0.20 m shoulder width fitted as the table's 0.33 m, turned in depth). A track's first 15 fits hold the
     lengths (they are its least settled). The cap lets an estimate follow a person seen better later."""
+    undo_swaps: bool = True
+    """Undo a detection's left/right limb swaps (arms, legs, face) against the track's projected prediction before
+    the fit (:mod:`wtrack.swaps`); a swap that persists for more than ``SWAP_RUN`` frames is taken. On wtrack eval
+    (15 scenes × 3 draws) online MPJPE 55.4 / 64.2 / 77.2 / 70.1 → 54.8 / 63.5 / 77.4 / 68.6 mm at low /
+    realistic / heavy / correlated noise, acceleration error 0.4-0.7 mm/frame² lower at every level; with the
+    noise model's swaps drawn without changing its other draws, undoing them gave what no swaps give (four
+    scenes × four draws: 62.6 against 62.5 mm; 65.2 with the swaps taken)."""
     segment_prior_frames: float = 10.0
     """The anthropometric table's weight in a track's estimate of its segment lengths, in frames of evidence."""
     stature_prior: float = 10.0

@@ -51,6 +51,8 @@ class Slots:
             either differs: a new track in the slot, a gap), int64.
         seg_frames: frames of evidence in the track's estimate of its segment lengths (fits whose pose counted).
         seg_typical: the track's last fit had a pose typical enough to refine its segment lengths, bool.
+        swap_run: consecutive frames in which the track's detection had a left/right swap undone
+            (:mod:`wtrack.swaps`), int64.
         out_noise: the track's running keypoint noise (median reprojection error over the person's projected size),
             which sets how strongly the output filter smooths.
     """
@@ -85,6 +87,7 @@ class Slots:
     out_noise: np.ndarray
     seg_frames: np.ndarray
     seg_typical: np.ndarray
+    swap_run: np.ndarray
 
     @classmethod
     def empty(cls, capacity: int, dof_count: int, joint_count: int, keypoint_count: int) -> Slots:
@@ -121,6 +124,7 @@ class Slots:
             out_noise=np.zeros(n),
             seg_frames=np.zeros(n),
             seg_typical=np.ones(n, dtype=bool),
+            swap_run=np.zeros(n, dtype=np.int64),
         )
 
     @property

@@ -53,6 +53,7 @@ from .sizing import size_from_ground
 from .skeleton import Skeleton, load_skeleton, matrix_to_quat
 from .slots import MAX_SIZE_SAMPLES, Slots
 from .smoothing import OneEuro
+from .swaps import SWAP_RUN, apply_swaps, find_swaps, side_groups
 from .types import Detections, PersonState, TrackStatus
 
 
@@ -316,6 +317,7 @@ class Tracker:
         self._contact = contact_keypoints(self.skeleton, layout)
         self._hyp_poses = hypothesis_poses(self.skeleton)
         self._limbs = limb_chains(self.skeleton)
+        self._side_groups = side_groups(list(self.skeleton.layouts[layout]))
         # A locked track is solved again with the bent start's hips and knees: a thigh mirrored in depth is out of the
         # solver's reach from where it is (it would have to swing through the image plane); the trunk's bend added to
         # them changed nothing on wtrack eval.
@@ -532,6 +534,7 @@ class Tracker:
         sigma = np.full(S, 10.0)
         frame.obs[solved] = cand.px[m_idx]
         frame.w[solved] = cand.conf[m_idx]
+        self._undo_swaps(frame, matches, reacquired, cand)
         sigma[solved] = np.maximum(cfg.sigma_fraction * cand.extent[m_idx], 1.0)
         frame.sigma = sigma
         # A dormant track matched again (by the widened gate) starts with σ annealed as a new track does: its
@@ -851,6 +854,30 @@ class Tracker:
         typical &= sl.hist_n[rows] >= SEGMENT_WARMUP_FRAMES
         sl.seg_typical[rows] = typical
         sl.seg_frames[rows[typical]] += 1.0
+
+    def _undo_swaps(self, frame: Frame, matches: np.ndarray, reacquired: np.ndarray, cand: Candidates) -> None:
+        """Exchange the left and right keypoints of a matched track's detection where they are clearly the
+        other way round from its projected prediction (:mod:`wtrack.swaps`): tracks followed last frame only
+        (a dormant one's prediction is stale), for at most ``SWAP_RUN`` frames in a row."""
+        sl = self.slots
+        if not self._side_groups or not len(matches) or frame.pred_px is None or not self.config.undo_swaps:
+            sl.swap_run[:] = 0
+            return
+        rows = matches[(sl.time_since_update[matches[:, 0]] == 0) & (sl.hist_n[matches[:, 0]] >= 1)
+                       & ~np.isin(matches[:, 0], reacquired)]  # fmt: skip
+        slots, det = rows[:, 0], rows[:, 1]
+        swapped = find_swaps(frame.obs[slots], frame.w[slots], frame.pred_px[slots], cand.extent[det],
+                             self._side_groups, sl.out_noise[slots])  # fmt: skip
+        # A run of frames that disagree with the prediction counts on whether undone or not; past SWAP_RUN the
+        # detection is taken as it is until the fit has followed it (the run ends at the first frame that agrees).
+        run = np.zeros_like(sl.swap_run)
+        run[slots] = np.where(swapped.any(1), sl.swap_run[slots] + 1, 0)
+        sl.swap_run = run
+        swapped &= (run[slots] <= SWAP_RUN)[:, None]
+        if swapped.any():
+            obs, w = frame.obs[slots], frame.w[slots]
+            apply_swaps(obs, w, swapped, self._side_groups)
+            frame.obs[slots], frame.w[slots] = obs, w
 
     def _predict(self) -> np.ndarray:
         """Constant-velocity prediction of every slot's pose, [capacity, D]; a lost track's velocity decays."""
