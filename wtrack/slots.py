@@ -51,8 +51,8 @@ class Slots:
             either differs: a new track in the slot, a gap), int64.
         seg_frames: frames of evidence in the track's estimate of its segment lengths (fits whose pose counted).
         seg_typical: the track's last fit had a pose typical enough to refine its segment lengths, bool.
-        swap_run: consecutive frames in which the track's detection had a left/right swap undone
-            (:mod:`wtrack.swaps`), int64.
+        swap_run: consecutive frames in which the track's detection looked left/right swapped against its
+            prediction (:mod:`wtrack.swaps`; undone in the first ``SWAP_RUN`` of them), int64.
         out_noise: the track's running keypoint noise (median reprojection error over the person's projected size),
             which sets how strongly the output filter smooths.
     """

@@ -4,7 +4,8 @@ Pose detectors now and then label a person's left arm or leg as the right one (m
 the side or from behind, where the two overlap in the image). The fit term is robust only beyond σ (a tenth of the
 person's size), so a swapped pair a few percent of the size apart is followed: the fit reaches each arm to the
 other's keypoints, in depth as much as in the image, and the smoothness then keeps the limb where the swap put it
-(on ``wtrack eval``'s return scene a standing person's arms stayed spread in depth for the rest of the clip).
+(``wtrack eval``'s 1% of swapped person-frames cost its return scene 7 mm, measured with the noise model's other
+draws unchanged).
 
 For each matched track and each side group (arms, legs, face), the detection's pairs are compared with the
 projected prediction kept and exchanged; where the exchange is clearly closer the group's keypoints and
