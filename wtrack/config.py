@@ -87,7 +87,7 @@ class TrackerConfig:
     (15 scenes × 3 draws) online MPJPE 55.4 / 64.2 / 77.2 / 70.1 → 54.8 / 63.5 / 77.4 / 68.6 mm at low /
     realistic / heavy / correlated noise, acceleration error 0.4-0.7 mm/frame² lower at every level; with the
     noise model's swaps drawn without changing its other draws, undoing them gave what no swaps give (four
-    scenes × four draws: 62.6 against 62.5 mm; 65.2 with the swaps taken)."""
+    scenes × four draws: 62.2 against 62.5 mm; 65.2 with the swaps taken)."""
     segment_prior_frames: float = 10.0
     """The anthropometric table's weight in a track's estimate of its segment lengths, in frames of evidence."""
     stature_prior: float = 10.0
