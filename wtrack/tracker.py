@@ -534,7 +534,7 @@ class Tracker:
         sigma = np.full(S, 10.0)
         frame.obs[solved] = cand.px[m_idx]
         frame.w[solved] = cand.conf[m_idx]
-        self._undo_swaps(frame, matches, reacquired, cand)
+        self._undo_swaps(frame, matches, cand)
         sigma[solved] = np.maximum(cfg.sigma_fraction * cand.extent[m_idx], 1.0)
         frame.sigma = sigma
         # A dormant track matched again (by the widened gate) starts with σ annealed as a new track does: its
@@ -855,16 +855,15 @@ class Tracker:
         sl.seg_typical[rows] = typical
         sl.seg_frames[rows[typical]] += 1.0
 
-    def _undo_swaps(self, frame: Frame, matches: np.ndarray, reacquired: np.ndarray, cand: Candidates) -> None:
+    def _undo_swaps(self, frame: Frame, matches: np.ndarray, cand: Candidates) -> None:
         """Exchange the left and right keypoints of a matched track's detection where they are clearly the
         other way round from its projected prediction (:mod:`wtrack.swaps`): tracks followed last frame only
-        (a dormant one's prediction is stale), for at most ``SWAP_RUN`` frames in a row."""
+        (a lost or dormant one's prediction is stale), for at most ``SWAP_RUN`` frames in a row."""
         sl = self.slots
         if not self._side_groups or not len(matches) or frame.pred_px is None or not self.config.undo_swaps:
             sl.swap_run[:] = 0
             return
-        rows = matches[(sl.time_since_update[matches[:, 0]] == 0) & (sl.hist_n[matches[:, 0]] >= 1)
-                       & ~np.isin(matches[:, 0], reacquired)]  # fmt: skip
+        rows = matches[(sl.time_since_update[matches[:, 0]] == 0) & (sl.hist_n[matches[:, 0]] >= 1)]
         slots, det = rows[:, 0], rows[:, 1]
         swapped = find_swaps(frame.obs[slots], frame.w[slots], frame.pred_px[slots], cand.extent[det],
                              self._side_groups, sl.out_noise[slots])  # fmt: skip
