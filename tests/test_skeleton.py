@@ -38,6 +38,8 @@ def test_default_skeleton_size():
     unscaled = {skel.joint_names[j] for j in np.flatnonzero(~scaled)}
     assert unscaled == {"pelvis", "l_clavicle", "r_clavicle"}, unscaled
     assert np.all(skel.dof_upper[skel.joint_dof_total :] <= 0.5)
+    # The widths across the body, whose frames count as a fraction of a frame's evidence (width_evidence).
+    assert [n for n, w in zip(skel.dof_names, skel.dof_width, strict=True) if w] == ["scale.shoulders", "scale.hips"]
 
 
 def test_rest_pose_is_one_stature_tall():
@@ -99,6 +101,11 @@ BAD_CASES = {
     ),
     "negative_length": (lambda d: _joint(d, "r_elbow").update(length=-0.186), "r_elbow", "negative length"),
     "unknown_dof": (lambda d: _joint(d, "l_wrist").update(dof="saddle"), "l_wrist", "unknown DOF type 'saddle'"),
+    "width_not_a_flag": (
+        lambda d: next(g for g in d["scale_groups"] if g["name"] == "shoulders").update(width="yes"),
+        "shoulders",
+        "width must be true or false",
+    ),
     "min_gt_max": (
         lambda d: _joint(d, "r_knee").update(limits_deg=[[120, -5]]),
         "r_knee",

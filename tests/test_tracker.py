@@ -534,6 +534,27 @@ def test_narrow_shoulders_are_learnt_over_the_frames_that_show_them():
     assert tracker.slots.seg_frames[tracker.slots.live()[0]] >= 150 - SEGMENT_WARMUP_FRAMES - 5
 
 
+def test_a_width_first_seen_side_on_is_learnt_once_the_person_faces_the_camera():
+    """One track, narrow-shouldered (0.6 of the table's width): 80 frames crossing the view side-on, where the
+    width cannot be seen, then walking toward the camera. Its frames count as ``width_evidence`` of a frame's
+    evidence for the width, so 40 frames after the turn the estimate is within 0.1 of the truth (0.07-0.09 over
+    four noise draws); counted fully (``width_evidence=1``) the side-on frames had fixed it, still 0.14-0.19 too
+    wide."""
+    truth = {"scale.shoulders": -0.4}
+    scene = make_scene([PersonSpec(1.70, (-3.0, 7.0), (0.0, 7.0), last=79, motion="walk", proportions=truth),
+                        PersonSpec(1.70, (0.0, 7.0), (0.0, 3.5), first=80, motion="walk", proportions=truth)],
+                       120, noise_px=3.0, seed=1)  # fmt: skip
+    width = {}
+    for evidence in (TrackerConfig().width_evidence, 1.0):
+        learnt, tracker = _proportion_run(TrackerConfig(width_evidence=evidence), scene)
+        assert len(tracker.slots.live()) == 1  # one track throughout
+        width[evidence] = learnt["scale.shoulders"]
+    default = width[TrackerConfig().width_evidence]
+    assert abs(default - truth["scale.shoulders"]) < 0.1, width
+    assert width[1.0] - truth["scale.shoulders"] > 0.13, width
+    assert width[1.0] - default > 0.05, width
+
+
 def test_atypical_poses_hold_the_segment_lengths():
     """Fits whose pose the learned prior finds atypical (here: every pose, with the gate at zero) add no evidence
     and hold the segment lengths where the first fit put them."""

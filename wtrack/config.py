@@ -81,6 +81,15 @@ class TrackerConfig:
     track's first frames count fully and later ones less — where the fixed smoothness kept a track's first fit for
     good (a 0.20 m shoulder width fitted as the table's 0.33 m, turned in depth). A track's first 15 fits hold the
     lengths (they are its least settled). The cap lets an estimate follow a person seen better later."""
+    width_evidence: float = 0.2
+    """The fraction of a frame's information about a segment length that counts as evidence for the widths (the
+    skeleton's scale groups marked ``width``: the human's shoulders and hips). A width trades against a turn of the
+    body in depth, so the fit reaches the same trade-off frame after frame and its frames are not independent
+    evidence; counted fully they fixed a track's first, turned-in-depth guess (a 0.20 m shoulder width fitted 0.30 m
+    apart, the arms then spread in depth). On wtrack eval (realistic noise, 15 scenes × 3 draws) 1 / 0.2 / 0.05
+    give MPJPE 63.5 / 62.0 / 62.9 mm online and 50.8 / 50.1 / 51.2 offline; 0.2 for the shoulders alone or for the
+    head and feet too changes that by ≤ 0.2 mm. A person seen only side-on shows no width at all: theirs stays the
+    table's."""
     undo_swaps: bool = True
     """Undo a detection's left/right limb swaps (arms, legs, face) against the track's projected prediction before
     the fit (:mod:`wtrack.swaps`); a swap that persists for more than ``SWAP_RUN`` frames is taken. On wtrack eval
@@ -261,6 +270,7 @@ class TrackerConfig:
             "w_pose": self.w_pose is None or self.w_pose >= 0,
             "w_prior": self.w_prior >= 0,
             "segment_memory": self.segment_memory >= 0,
+            "width_evidence": 0 < self.width_evidence <= 1,
             "segment_prior_frames": math.isfinite(self.segment_prior_frames) and self.segment_prior_frames > 0,
             "segment_pose_gate": self.segment_pose_gate > 0,
             "stature_prior": math.isfinite(self.stature_prior) and self.stature_prior >= 0,

@@ -47,6 +47,8 @@ class Skeleton:
         dof_lower, dof_upper: limits [rad] for rotations, ``±1e4`` when unlimited, shape [dof_count].
         joint_dof_start, joint_dof_count: the contiguous DOF range of each joint, shape [joint_count], int32.
         joint_scale_dof: the scale DOF of the bone ending at each joint, -1 for none, shape [joint_count], int32.
+        dof_width: the scale DOFs of widths (scale groups marked ``width``: a length across the body, which trades
+            against a turn in depth), shape [dof_count], bool.
         site_joint: joint whose frame carries each site, shape [site_count], int32.
         site_fraction: site offset in that joint's frame, fractions of size, shape [site_count, 3].
     """
@@ -66,6 +68,7 @@ class Skeleton:
     joint_dof_start: np.ndarray
     joint_dof_count: np.ndarray
     joint_scale_dof: np.ndarray
+    dof_width: np.ndarray
     site_names: list[str]
     site_joint: np.ndarray
     site_fraction: np.ndarray
@@ -510,6 +513,7 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
         dof_count[i] = len(dof_joint) - dof_start[i]
 
     joint_scale = np.full(len(names), -1, dtype=np.int32)
+    widths = set()
     groups = doc.get("scale_groups", [])
     if not isinstance(groups, list):
         raise _fail(path, "scale_groups", "must be a list of {name, joints, range}")
@@ -531,6 +535,10 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
             joint_scale[index[jn]] = d
         if not g.get("joints"):
             raise _fail(path, where, "lists no joints")
+        if not isinstance(g.get("width", False), bool):
+            raise _fail(path, where, f"width must be true or false, got {g['width']!r}")
+        if g.get("width", False):
+            widths.add(d)
         dof_joint.append(index[g["joints"][0]])
         dof_kind.append(DofKind.SCALE)
         dof_axis.append(np.zeros(3))
@@ -610,6 +618,7 @@ def _parse(doc: dict, path: str, folder: Path | None = None) -> Skeleton:
         joint_dof_start=dof_start,
         joint_dof_count=dof_count,
         joint_scale_dof=joint_scale,
+        dof_width=np.isin(np.arange(len(dof_joint)), sorted(widths)),
         site_names=site_names,
         site_joint=np.array(site_joint, dtype=np.int32),
         site_fraction=np.array(site_frac).reshape(-1, 3),

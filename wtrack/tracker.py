@@ -342,6 +342,7 @@ class Tracker:
             if info is not None and not (np.all(np.isfinite(info)) and np.all(info < 1e12)):
                 info = None  # a degenerate skeleton (absurd lengths) keeps the fixed smoothness
         if info is not None:
+            info = np.where(self.skeleton.dof_width, info * c.width_evidence, info)
             smooth = self.model.arrays.dof_smooth.numpy()
             smooth[self._scale_dofs] = info[self._scale_dofs] / c.w_smooth
             self.model.arrays.dof_smooth.assign(smooth)
