@@ -49,10 +49,13 @@ def test_export_joints_are_the_tracked_joints(tracked):
     lengths per track — the final size and segment scales, which online still settle (the size's median takes the
     upright frames' ground-plane estimates all along the track, and the segment lengths are an estimate over the
     frames as evidence accumulates: 4.5% apart just after the track's first frames, 0.5% at its end), so lengths
-    agree to within 5%, and 1% over the track's last quarter."""
+    agree to within 5% — the widths, whose frames count as a fifth of a frame's evidence (``width_evidence``) and so
+    settle later, within 10% (8.3% measured) — and 1% over the track's last quarter (the widths 2.5%: 1.8%)."""
     rec, _ = tracked
     parent = rec.skeleton.joint_parent
     child = np.arange(len(parent))[parent >= 0]
+    scale_dof = rec.skeleton.joint_scale_dof[child]
+    width = (scale_dof >= 0) & rec.skeleton.dof_width[np.maximum(scale_dof, 0)]
     for track in rec.tracks.values():
         joints, _ = rec.skeleton_pose(track)
         online = np.asarray(track.joints_cam)
@@ -63,8 +66,11 @@ def test_export_joints_are_the_tracked_joints(tracked):
         la, lb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
         cos = np.sum(a * b, axis=-1) / np.maximum(la * lb, 1e-12)
         assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.1
-        np.testing.assert_allclose(la, lb, rtol=0.05)
-        np.testing.assert_allclose(la[-len(la) // 4 :], lb[-len(lb) // 4 :], rtol=0.01)  # settled toward the end
+        np.testing.assert_allclose(la[:, ~width], lb[:, ~width], rtol=0.05)
+        np.testing.assert_allclose(la[:, width], lb[:, width], rtol=0.10)
+        end = slice(-len(la) // 4, None)  # settled toward the end
+        np.testing.assert_allclose(la[end][:, ~width], lb[end][:, ~width], rtol=0.01)
+        np.testing.assert_allclose(la[end][:, width], lb[end][:, width], rtol=0.025)
 
 
 def test_usd_joint_world_transforms_match_tracked_joints(tracked, tmp_path):

@@ -39,7 +39,9 @@ def test_floor_contact_keeps_a_standing_person_on_the_floor_and_in_place():
     (``segment_memory=0``) the floor terms steady the distance along the viewing ray (over four noise draws 0.69
     times the jitter without them; one draw alone ranges 0.59-0.88); the segment lengths estimated over the frames
     steady it as much without the floor (std 49 → 32 mm over the draws), so the floor adds little on top, and with
-    both the depth jitters about as much as with the floor alone (within 3%)."""
+    both the depth jitters about as much as with the floor alone (within 8%: 31.6 against 30.1 mm; 3% before the
+    widths' frames counted as a fifth of a frame's evidence, ``width_evidence``, which lets the widths follow the
+    noise more)."""
     scene = make_scene([PersonSpec(1.75, (0.8, 6.0), (0.8, 6.0), motion="stand", facing=-2.0)], 90, layout="body25",
                        noise_px=NOISE_PX, seed=5)  # fmt: skip
     low, _ = _track(TrackerConfig(), scene)
@@ -57,8 +59,9 @@ def test_floor_contact_keeps_a_standing_person_on_the_floor_and_in_place():
         fixed_jitter.append(np.std(depth))
         jitter.append(np.std(_track(TrackerConfig(velocity_damping=1.0), scene)[1]))
     assert np.mean(ratios) < 0.8 and max(ratios) < 1.0, ratios
-    # "No more": within 3% (30.2 against 30.1 mm with scale_prior_sd 1.0; one draw's std ranges 29-34 mm).
-    assert np.mean(jitter) <= 1.03 * np.mean(fixed_jitter), (jitter, fixed_jitter)
+    # "About as much": within 8% (31.6 against 30.1 mm with width_evidence 0.2, 30.2 with 1; one draw's std ranges
+    # 28-37 mm).
+    assert np.mean(jitter) <= 1.08 * np.mean(fixed_jitter), (jitter, fixed_jitter)
 
 
 def test_no_foot_sinks_into_the_floor():
