@@ -342,6 +342,8 @@ class Tracker:
             if info is not None and not (np.all(np.isfinite(info)) and np.all(info < 1e12)):
                 info = None  # a degenerate skeleton (absurd lengths) keeps the fixed smoothness
         if info is not None:
+            # A width's frames are not independent evidence (each fit lands on the same trade-off against a turn in
+            # depth): they count as a fraction of a frame (TrackerConfig.width_evidence).
             info = np.where(self.skeleton.dof_width, info * c.width_evidence, info)
             smooth = self.model.arrays.dof_smooth.numpy()
             smooth[self._scale_dofs] = info[self._scale_dofs] / c.w_smooth
