@@ -28,18 +28,25 @@ def bench_tracker(
     device: str, persons: list[int], frames: int = 150, config: TrackerConfig | None = None
 ) -> list[dict]:
     """Print and return median ms per update() (after the first 10 frames) per person count; where the config
-    filters its output, the same scene without the filter too (same process, one after the other)."""
+    filters its output, the same scene without the filter too, and where it caps settled tracks' iterations, the
+    same scene with every track at the full count (same process, one after the other)."""
     cfg = config or TrackerConfig()
-    print(f"# tracker: ms per update(), solver {cfg.solver.value}, {cfg.iterations} iterations, layout body25, "
+    print(f"# tracker: ms per update(), solver {cfg.solver.value}, {cfg.iterations} iterations "
+          f"({cfg.settled_iterations or cfg.iterations} for settled tracks), layout body25, "
           f"device {device_name(device)}")  # fmt: skip
-    print(f"{'persons':>8} {'frames':>7} {'median ms':>10} {'p90 ms':>8} {'tracked':>8} {'unfiltered ms':>14}")
+    print(f"{'persons':>8} {'frames':>7} {'median ms':>10} {'p90 ms':>8} {'tracked':>8} {'unfiltered ms':>14} "
+          f"{'all-full ms':>12}")  # fmt: skip
     rows = []
+
+    def median_ms(c: TrackerConfig, scene) -> float:
+        tr = Tracker(scene.camera, c, layout="body25", device=device)
+        return float(np.median(np.array(timed_updates(tr, scene.frames, device)[0][10:]) * 1e3))
+
     for n in persons:
         scene = crowd_scene(n, frames, seed=n)
-        unfiltered = float("nan")
-        if cfg.output_filter:
-            tr = Tracker(scene.camera, cfg.replace(output_filter=False), layout="body25", device=device)
-            unfiltered = float(np.median(np.array(timed_updates(tr, scene.frames, device)[0][10:]) * 1e3))
+        unfiltered = median_ms(cfg.replace(output_filter=False), scene) if cfg.output_filter else float("nan")
+        capped = 0 < cfg.settled_iterations < cfg.iterations
+        full = median_ms(cfg.replace(settled_iterations=0), scene) if capped else float("nan")
         tr = Tracker(scene.camera, cfg, layout="body25", device=device)
         times, all_states = timed_updates(tr, scene.frames, device)
         tracked = [sum(s.detection >= 0 for s in states) for states in all_states]
@@ -53,10 +60,12 @@ def bench_tracker(
             "iterations": cfg.iterations,
             "device": device_name(device),
             "unfiltered_ms": unfiltered,
+            "settled_iterations": cfg.settled_iterations,
+            "all_full_ms": full,
         }
         rows.append(row)
         print(f"{n:>8} {frames:>7} {row['median_ms']:>10.2f} {row['p90_ms']:>8.2f} {row['tracked']:>8.1f} "
-              f"{unfiltered:>14.2f}")  # fmt: skip
+              f"{unfiltered:>14.2f} {full:>12.2f}")  # fmt: skip
         if n == max(persons):
             phases = phase_profile(tr, scene.frames[-20:], device)
             text = ", ".join(f"{k} {v:.2f}" for k, v in phases.items())

@@ -40,6 +40,15 @@ LAMBDA_UP = wp.constant(5.0)
 
 
 @wp.func
+def person_iterations(p: int, iterations: int, inputs_in: PersonInputs) -> int:
+    """Iterations person p runs: the launch's count, or the person's own cap where it is lower (0: no cap)."""
+    own = inputs_in.iterations[p]
+    if own > 0 and own < iterations:
+        return own
+    return iterations
+
+
+@wp.func
 def annealed_sigma(it: int, iterations: int, sigma_start: float, sigma_end: float) -> float:
     """σ [px] at iteration ``it``: geometric from ``sigma_start`` to ``sigma_end`` over the first half."""
     half = wp.max(iterations / 2, 1)
@@ -75,6 +84,8 @@ def lm_evaluate(p: int, it: int, iterations: int, use_lm: int, lm_lambda: float,
                 dof_out: wp.array2d(dtype=float), kin_out: Kinematics, sc: LMScratch,
                 prior_summed: int) -> int:  # fmt: skip
     """Iteration ``it`` of person p: apply the last step, evaluate F, accept or reject, adapt λ. Returns accept.
+
+    ``iterations`` is person p's own count (:func:`person_iterations`): σ anneals over its first half.
 
     ``prior_summed`` = 1: the learned prior's quadratics at this pose are in ``sc.prior_cost[p]`` (summed in
     parallel by :func:`prior_sum`); they are used, and the sums cleared for the next iteration."""

@@ -22,7 +22,7 @@ import warp as wp
 
 from .energy import normal_equations, prior_component
 from .fk import fk_person, forward_kinematics
-from .lm import DAMPING_ABS, lm_converged, lm_evaluate, lm_finish
+from .lm import DAMPING_ABS, lm_converged, lm_evaluate, lm_finish, person_iterations
 from .solve_tiled import (
     BLOCK,
     TILE,
@@ -79,7 +79,7 @@ def make_scratch(model: Model, capacity: int, device: wp.context.Devicelike, imp
     s.rows = z((P, C), wp.vec2)
     s.kp_r2, s.best_r2 = z((P, K)), z((P, K))
     s.lam, s.prior_best, s.sigma_lin = z(P), z(P), z(P)
-    s.accept = z(P, int)
+    s.accept, s.ran = z(P, int), z(P, int)
     s.jw, s.rw = z((Pt, T, T)), z((Pt, T))
     s.prior_h, s.prior_g = z((Pt, T)), z((Pt, T))
     s.hdiag = z((Pt, T))
@@ -159,12 +159,14 @@ def _solve_thread(use_lm: int, iterations: int, lm_lambda: float, w_limit: float
     if inputs_in.active[p] == 0:
         return
     D = dof_out.shape[1]
-    for it in range(iterations + 1):
-        accept = lm_evaluate(p, it, iterations, use_lm, lm_lambda, w_limit, w_pose, w_floor, w_contact, model,
-                             inputs_in, dof_out, kin_out, sc, 0)  # fmt: skip
-        if it == iterations:
+    n = person_iterations(p, iterations, inputs_in)
+    for it in range(n + 1):
+        sc.ran[p] = it
+        accept = lm_evaluate(p, it, n, use_lm, lm_lambda, w_limit, w_pose, w_floor, w_contact, model, inputs_in,
+                             dof_out, kin_out, sc, 0)  # fmt: skip
+        if it == n:
             break
-        if use_lm != 0 and lm_converged(p, it, iterations, accept, D, sc) != 0:
+        if use_lm != 0 and lm_converged(p, it, n, accept, D, sc) != 0:
             break
         if accept != 0:
             normal_equations(p, sc.sigma_lin[p], model, inputs_in, dof_out, kin_out, w_limit, w_pose, w_floor,

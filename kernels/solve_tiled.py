@@ -29,7 +29,7 @@ from .energy import (
     prior_gradient_row,
 )
 from .jacobian import keypoint_rows
-from .lm import CONVERGED, DAMPING_ABS, lm_converged, lm_evaluate, lm_finish, prior_sum
+from .lm import CONVERGED, DAMPING_ABS, lm_converged, lm_evaluate, lm_finish, person_iterations, prior_sum
 from .projection import keypoint_world, project_jacobian_u, project_jacobian_v
 from .types import Kinematics, LMScratch, ModelArrays, PersonInputs
 
@@ -49,11 +49,14 @@ def evaluate_kernel(it: int, iterations: int, lm_lambda: float, w_limit: float, 
     p = wp.tid()
     if inputs_in.active[p] == 0:
         return
+    n = person_iterations(p, iterations, inputs_in)
     if it == 0 or sc.accept[p] != CONVERGED:
-        accept = lm_evaluate(p, it, iterations, 1, lm_lambda, w_limit, w_pose, w_floor, w_contact, model, inputs_in,
-                             dof_out, kin_out, sc, 1)  # fmt: skip
-        if lm_converged(p, it, iterations, accept, dof_out.shape[1], sc) != 0:
-            sc.accept[p] = CONVERGED  # the later launches of this frame skip p
+        sc.ran[p] = it
+        accept = lm_evaluate(p, it, n, 1, lm_lambda, w_limit, w_pose, w_floor, w_contact, model, inputs_in, dof_out,
+                             kin_out, sc, 1)  # fmt: skip
+        # Past its own count (or converged) p is done: the later launches of this frame skip it.
+        if it >= n or lm_converged(p, it, n, accept, dof_out.shape[1], sc) != 0:
+            sc.accept[p] = CONVERGED
     if it == iterations:
         lm_finish(p, model, inputs_in, dof_out, kin_out, sc, kp_px_out, energy_out)
 

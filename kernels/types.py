@@ -100,7 +100,8 @@ class PersonInputs:
     0 for missing, [P, K]. sigma: width of the Gaussian fit term [px], [P]. sigma_start: σ at the first solver
     iteration (annealed to ``sigma``) [px], [P]. smooth_w: weight of the smoothness term (0 without history), [P].
     scale_w: a further factor on the smoothness of the segment-scale DOFs (1: as the others), [P] — the tracker's
-    evidence for the person's segment lengths, which grows as frames accumulate.
+    evidence for the person's segment lengths, which grows as frames accumulate. iterations: the most solver
+    iterations person p runs this frame, capped by the launch's count; 0: the launch's count, [P] int.
     dof_pred: the motion prediction θ̂ of the pose [m, rad], [P, D]. floor: the floor plane in the camera frame,
     (n, c) with n the unit up vector: a point x is n·x + c [m] above the floor; all zero where no floor is known,
     [P] vec4. kp_floor: each contact keypoint's height above the floor when standing [m], [P, K].
@@ -117,6 +118,7 @@ class PersonInputs:
     sigma_start: wp.array(dtype=float)
     smooth_w: wp.array(dtype=float)
     scale_w: wp.array(dtype=float)
+    iterations: wp.array(dtype=int)
     dof_pred: wp.array2d(dtype=float)
     floor: wp.array(dtype=wp.vec4)
     kp_floor: wp.array2d(dtype=float)
@@ -146,7 +148,8 @@ class LMScratch:
     (lower triangle per thread, full with tiles). chol: its Cholesky factor (per thread only, else [0, T, T]).
     rows: a keypoint's compact Jacobian rows [P, C] vec2. kp_r2 / best_r2: squared reprojection errors [px²] at the
     candidate and at the best pose [P, K]. lam: damping λ [P]. prior_best: the best pose's σ-independent cost [P].
-    accept: 1 where the last step was accepted (the system must be rebuilt) [P] int. sigma_lin: σ of the next
+    accept: 1 where the last step was accepted (the system must be rebuilt) [P] int. ran: the last iteration person p
+    evaluated in the last solve (its count, or fewer where it stopped early) [P] int. sigma_lin: σ of the next
     linearisation [px] [P]. With tiles: jw, rw: the IRLS-weighted Jacobian √ω·J [P, T, T] and residuals √ω·r
     [P, T]; prior_h, prior_g: diagonal and gradient of the DOF terms [P, T]; hess then holds JᵀJ plus the learned
     prior's precision, without prior_h, and hdiag the diagonal of the whole H [P, T]; prior_prec: the model's
@@ -167,6 +170,7 @@ class LMScratch:
     lam: wp.array(dtype=float)
     prior_best: wp.array(dtype=float)
     accept: wp.array(dtype=int)
+    ran: wp.array(dtype=int)
     sigma_lin: wp.array(dtype=float)
     jw: wp.array3d(dtype=float)
     rw: wp.array2d(dtype=float)
@@ -419,6 +423,7 @@ def make_data(model: Model, person_capacity: int, device: wp.context.Devicelike 
     inp.sigma_start = wp.full(P, 10.0, dtype=wp.float32, device=device)
     inp.smooth_w = z(P, wp.float32)
     inp.scale_w = wp.full(P, 1.0, dtype=wp.float32, device=device)
+    inp.iterations = z(P, wp.int32)
     inp.dof_pred = z((P, D), wp.float32)
     inp.floor = z(P, wp.vec4)
     inp.kp_floor = z((P, K), wp.float32)

@@ -369,3 +369,33 @@ def test_the_learned_prior_is_summed_over_its_non_zero_blocks():
         assert list(nbr[i, : counts[i]]) == list(np.flatnonzero(nz[i])) and lower[i] == nz[i, : i + 1].sum()
     index = m.prior_index.numpy()
     assert np.all(index[idx] == np.arange(n)) and np.sum(index >= 0) == n
+
+
+@pytest.mark.parametrize("implementation", ["thread", "tiled"])
+def test_a_persons_own_iteration_cap_is_a_solve_with_that_count(implementation):
+    """``PersonInputs.iterations`` caps each person's iterations (σ annealing over the person's own first half):
+    a person capped at 3 gets what a 3-iteration solve gives, an uncapped one (0) the launch's 10."""
+    tr, model, data = solve_problem(16, "cpu")
+    dof = data.dof.numpy()
+    rotation = model.arrays.dof_kind.numpy()[6:] == 0
+    dof[:, 6:] += np.random.default_rng(3).normal(0.0, 0.15, dof[:, 6:].shape) * rotation
+    start = wp.array(dof, dtype=float, device="cpu")
+    data.inputs.sigma_start.assign(data.inputs.sigma.numpy() * 3.0)  # annealed: the schedule depends on the count
+    active = data.inputs.active.numpy() > 0
+    capped = active & (np.arange(16) % 2 == 0)
+    out = {}
+    for n, caps in ((3, None), (10, None), (10, np.where(capped, 3, 0))):
+        wp.copy(data.dof, start)
+        data.inputs.iterations.assign(np.zeros(16, np.int32) if caps is None else caps.astype(np.int32))
+        scratch = make_scratch(model, 16, "cpu", implementation)
+        solve(model, data, SolveParams(**{**tr.params.__dict__, "iterations": n}), scratch)
+        out[n, caps is None] = (data.dof.numpy().copy(), data.energy.numpy().copy())
+        if caps is not None:  # the last iteration each evaluated: its cap, or earlier where it converged
+            ran = scratch.arrays.ran.numpy()
+            assert np.all(ran[capped] == 3) and np.all(ran[active & ~capped] <= 10)
+            assert ran[active & ~capped].max() > 3
+    mixed, three, ten = out[10, False], out[3, True], out[10, True]
+    assert np.abs(three[0][capped] - ten[0][capped]).max() > 1e-3  # the counts do differ on these persons
+    for i in range(2):
+        np.testing.assert_allclose(mixed[i][capped], three[i][capped], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(mixed[i][active & ~capped], ten[i][active & ~capped], rtol=1e-5, atol=1e-6)

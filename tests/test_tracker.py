@@ -664,3 +664,37 @@ def test_a_mirrored_limb_is_taken_only_when_two_checks_in_a_row_find_it(monkeypa
     monkeypatch.setattr(trk, "LIMB_CONFIRM", 1)
     win1, flip1 = run()
     assert win1 is None and flip1 == win, (win1, flip1, win)
+
+
+def test_settled_tracks_run_fewer_iterations_than_new_or_returning_ones():
+    """A track followed for ``SETTLED_AGE`` frames and seen in the last one solves with ``settled_iterations``; a new
+    track, one in its first frames and one back after a missed frame keep the full count (0: uncapped)."""
+    from wtrack.tracker import SETTLED_AGE
+
+    persons = [
+        PersonSpec(1.70, (0.0, 5.0), (0.0, 5.0), motion="stand", facing=-np.pi / 2),
+        PersonSpec(1.75, (-2.5, 6.0), (0.5, 6.0), motion="walk", first=12),
+    ]
+    scene = make_scene(persons, 24, layout="body25", noise_px=1.0, seed=5)
+    tr = Tracker(scene.camera, TrackerConfig(settled_iterations=4), layout=scene.layout)
+    caps, slots = [], []  # per frame: the cap of each slot solved for a track; the tracks' slots
+    for f, det in enumerate(scene.frames):
+        if f == 18:  # the standing person missed for one frame
+            keep = [i for i, t in enumerate(scene.truth_ids[f]) if t != 0]
+            det = Detections(det.keypoints[keep], det.confidence[keep], det.layout)
+        tr.update(det)
+        it = tr.data.inputs.iterations.numpy()
+        solved = np.flatnonzero((tr.slots.id >= 0) & (tr.slots.time_since_update == 0))
+        caps.append({int(s): int(it[s]) for s in solved})
+        slots.append(set(solved.tolist()))
+    (stand,) = slots[0]
+    walker = next(iter(slots[12] - {stand}))
+    assert [c[stand] for c in caps[:SETTLED_AGE]] == [0] * SETTLED_AGE  # still settling
+    assert all(caps[f][stand] == 4 for f in range(SETTLED_AGE + 1, 18))
+    assert stand not in caps[18] and caps[19][stand] == 0 and caps[20][stand] == 4  # back: full, then 4 again
+    assert caps[12][walker] == 0 and caps[12 + SETTLED_AGE + 1][walker] == 4
+    assert tr.ids_issued == 2
+    tr = Tracker(scene.camera, TrackerConfig(settled_iterations=0), layout=scene.layout)
+    for det in scene.frames[:10]:
+        tr.update(det)
+    assert not tr.data.inputs.iterations.numpy().any()

@@ -21,7 +21,13 @@ class TrackerConfig:
     solver: Solver | str = Solver.LM
     """Per-frame solver (``"lm"`` or ``"gradient"``)."""
     iterations: int = 10
-    """Fixed solver iterations per frame, for all persons at once."""
+    """Solver iterations per frame, for all persons at once (the most any person runs)."""
+    settled_iterations: int = 7
+    """LM iterations for a settled track (at most ``iterations``): one fitted in the last frame, at least
+    ``SETTLED_AGE`` frames old, and not compared with a hypothesis this frame. Its warm start is its own
+    prediction; new, reacquired and recovering tracks and their hypotheses keep ``iterations``, as everyone does
+    with 0 (the paper preset: gradient ascent needs its 100). On wtrack eval (15 scenes, four noise levels, three
+    draws) 7 against 10 changes MPJPE by -1.4 to +0.8 mm, and takes 0.84× the CPU ``update()`` time at 32 persons."""
     w_limit: float = 1.0
     """Weight w_L of the joint-limit term E_L (paper: 0.1)."""
     w_smooth: float | None = None
@@ -239,6 +245,7 @@ class TrackerConfig:
         self.height_of  # noqa: B018 (parses and checks ``heights``: ValueError now, not at the first spawn)
         checks = {
             "iterations": self.iterations >= 0,
+            "settled_iterations": self.settled_iterations >= 0,
             "w_limit": self.w_limit >= 0,
             "w_smooth": self.w_smooth is None or self.w_smooth >= 0,
             "smooth_translation_scale": self.smooth_translation_scale > 0,
@@ -298,6 +305,7 @@ class TrackerConfig:
         base = cls(
             solver=Solver.GRADIENT,
             iterations=100,
+            settled_iterations=0,  # the paper's fixed count for every person
             gradient_step=0.25,
             w_limit=0.1,
             w_smooth=0.05,

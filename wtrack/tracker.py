@@ -180,6 +180,8 @@ LOCK_KEYPOINTS = 2
 """A fit with at least this many locked-out keypoints counts as locked (a lone outlier is the detector's)."""
 LOCK_FRAMES = 2
 """Consecutive locked frames before a recovery solve is tried (a one-frame limb swap is not followed)."""
+SETTLED_AGE = 5
+"""Frames a track must have been followed before it counts as settled (``TrackerConfig.settled_iterations``)."""
 RECOVERY_ANNEAL = 3.0
 """A recovery solve starts with σ this many times wider, narrowing over the first half of the iterations."""
 SEGMENT_WARMUP_FRAMES = 15
@@ -481,7 +483,8 @@ class Tracker:
         matches = np.zeros((0, 2), dtype=np.int64)
         unmatched = list(range(len(cand)))
         reacquired = np.zeros(0, dtype=np.int64)
-        tsu = self.slots.time_since_update[frame.live]
+        seen_last = self.slots.time_since_update.copy()  # frames unseen before this one (0: matched in the last)
+        tsu = seen_last[frame.live]
         live = frame.live[tsu <= cfg.max_age]
         recent = frame.live[(tsu > cfg.max_age) & (tsu <= cfg.max_age + cfg.dormant_match_frames)]
         dormant = frame.live[tsu > cfg.max_age]
@@ -549,6 +552,16 @@ class Tracker:
             sigma_start[rec[:, 1]] = sigma[rec[:, 1]] * RECOVERY_ANNEAL
         if len(limb):  # a mirrored limb is solved in its own basin: the narrow σ the track has
             sigma_start[limb[:, 1]] = sigma[limb[:, 1]]
+        iters = np.zeros(S, dtype=np.int32)  # 0: the solve's full count
+        if cfg.settled_iterations:
+            # Matched tracks seen in the last frame (a coasting one's prediction is further off), old enough.
+            m = matches[:, 0]
+            m = m[(seen_last[m] == 0) & (self.slots.age[m] >= SETTLED_AGE)]
+            settled = np.zeros(S, dtype=bool)
+            settled[m] = True
+            settled &= ~anneal
+            settled[np.concatenate([rec[:, 0], limb[:, 0]]).astype(np.int64)] = False  # compared: a fair contest
+            iters[settled] = cfg.settled_iterations
         smooth = np.where(self.slots.hist_n >= 1, cfg.w_smooth, 0.0)
         start = np.where(fresh[:, None], self.slots.hist1, frame.pred)  # new tracks: their initial pose
         toward = start.copy()  # what the smoothness pulls toward: the prediction, a new track's start
@@ -564,6 +577,7 @@ class Tracker:
             put(arr, host.astype(np.float32))
         self._upload_geometry()
         put(inp.active, frame.solve.astype(np.int32))
+        put(inp.iterations, iters)
         return frame.needs_solve
 
     def finish(self, frame: Frame) -> list[PersonState]:
