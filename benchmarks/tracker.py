@@ -29,7 +29,8 @@ def bench_tracker(
 ) -> list[dict]:
     """Print and return median ms per update() (after the first 10 frames) per person count; where the config
     filters its output, the same scene without the filter too, and where it caps settled tracks' iterations, the
-    same scene with every track at the full count (same process, one after the other)."""
+    same scene with every track at the full count. The trackers take each frame in turn, so that a machine whose
+    speed drifts (a shared VM) slows them alike."""
     cfg = config or TrackerConfig()
     print(f"# tracker: ms per update(), solver {cfg.solver.value}, {cfg.iterations} iterations "
           f"({cfg.settled_iterations or cfg.iterations} for settled tracks), layout body25, "
@@ -37,20 +38,28 @@ def bench_tracker(
     print(f"{'persons':>8} {'frames':>7} {'median ms':>10} {'p90 ms':>8} {'tracked':>8} {'unfiltered ms':>14} "
           f"{'all-full ms':>12}")  # fmt: skip
     rows = []
-
-    def median_ms(c: TrackerConfig, scene) -> float:
-        tr = Tracker(scene.camera, c, layout="body25", device=device)
-        return float(np.median(np.array(timed_updates(tr, scene.frames, device)[0][10:]) * 1e3))
-
     for n in persons:
         scene = crowd_scene(n, frames, seed=n)
-        unfiltered = median_ms(cfg.replace(output_filter=False), scene) if cfg.output_filter else float("nan")
-        capped = 0 < cfg.settled_iterations < cfg.iterations
-        full = median_ms(cfg.replace(settled_iterations=0), scene) if capped else float("nan")
-        tr = Tracker(scene.camera, cfg, layout="body25", device=device)
-        times, all_states = timed_updates(tr, scene.frames, device)
+        configs = {"default": cfg}
+        if cfg.output_filter:
+            configs["unfiltered"] = cfg.replace(output_filter=False)
+        if 0 < cfg.settled_iterations < cfg.iterations:
+            configs["all_full"] = cfg.replace(settled_iterations=0)
+        trackers = {k: Tracker(scene.camera, c, layout="body25", device=device) for k, c in configs.items()}
+        times = {k: [] for k in configs}
+        all_states = []
+        for det in scene.frames:
+            for k, tr in trackers.items():
+                t, st = timed_updates(tr, [det], device)
+                times[k] += t
+                if k == "default":
+                    all_states += st
+        ms = {k: np.array(v[10:]) * 1e3 for k, v in times.items()}
+        tr = trackers["default"]
         tracked = [sum(s.detection >= 0 for s in states) for states in all_states]
-        t_ms = np.array(times[10:]) * 1e3
+        t_ms = ms["default"]
+        unfiltered = float(np.median(ms["unfiltered"])) if "unfiltered" in ms else float("nan")
+        full = float(np.median(ms["all_full"])) if "all_full" in ms else float("nan")
         row = {
             "persons": n,
             "frames": frames,
