@@ -622,10 +622,11 @@ class Tracker:
             solve[h] = False
             frame.solve, frame.det_of_slot[h], frame.is_new[h] = solve, -1, False
             sl.hist_n[h] = 0
+        residual = np.linalg.norm(kp - frame.obs, axis=2)  # [px], [S, K] (NaN where unobserved: below)
         # Keypoints the fit leaves beyond the robust term's reach, frame after frame: the track is locked (tried again
         # from an annealed σ next frame, see _recovery).
         if cfg.recover_locked:
-            far = np.linalg.norm(kp - frame.obs, axis=2) > LOCK_SIGMAS * frame.sigma[:, None]
+            far = residual > LOCK_SIGMAS * frame.sigma[:, None]
             n_far = (far & (frame.w >= LOCK_CONFIDENCE)).sum(1)
             sl.locked = np.where(solve, np.where(n_far >= LOCK_KEYPOINTS, sl.locked + 1, 0), sl.locked)
         # A tentative track missed once is dropped (most false detections do not repeat frame after frame).
@@ -675,7 +676,6 @@ class Tracker:
                                          (float(sl.size[s]), sl.bone[s].copy(), sl.kpoff[s].copy(), sl.base[s].copy(),
                                           sl.kp_floor[s].copy()), fit=sl.hist1[s])  # fmt: skip
 
-        residual = np.linalg.norm(kp - frame.obs, axis=2)
         residual[frame.w <= 0] = np.nan
         wsum = frame.w.sum(1)
         confidence = np.where(wsum > 0, np.clip(energy / np.maximum(wsum, 1e-12), 0.0, 1.0), 0.0)
