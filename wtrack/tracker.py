@@ -483,8 +483,7 @@ class Tracker:
         matches = np.zeros((0, 2), dtype=np.int64)
         unmatched = list(range(len(cand)))
         reacquired = np.zeros(0, dtype=np.int64)
-        seen_last = self.slots.time_since_update.copy()  # frames unseen before this one (0: matched in the last)
-        tsu = seen_last[frame.live]
+        tsu = self.slots.time_since_update[frame.live]
         live = frame.live[tsu <= cfg.max_age]
         recent = frame.live[(tsu > cfg.max_age) & (tsu <= cfg.max_age + cfg.dormant_match_frames)]
         dormant = frame.live[tsu > cfg.max_age]
@@ -554,9 +553,10 @@ class Tracker:
             sigma_start[limb[:, 1]] = sigma[limb[:, 1]]
         iters = np.zeros(S, dtype=np.int32)  # 0: the solve's full count
         if cfg.settled_iterations:
-            # Matched tracks seen in the last frame (a coasting one's prediction is further off), old enough.
+            # Matched tracks seen in the last frame (a coasting one's prediction is further off), old enough; plan
+            # leaves time_since_update as the last frame left it (finish updates it).
             m = matches[:, 0]
-            m = m[(seen_last[m] == 0) & (self.slots.age[m] >= SETTLED_AGE)]
+            m = m[(self.slots.time_since_update[m] == 0) & (self.slots.age[m] >= SETTLED_AGE)]
             settled = np.zeros(S, dtype=bool)
             settled[m] = True
             settled &= ~anneal
